@@ -49,9 +49,7 @@ def make_env(name: str, **kwargs) -> EnvBase:
         ValueError: for an unknown name, listing the valid ones.
     """
     if name not in _REGISTRY:
-        raise ValueError(
-            f"Unknown environment {name!r}. Valid names: {', '.join(ENV_NAMES)}."
-        )
+        raise ValueError(f"Unknown environment {name!r}. Valid names: {', '.join(ENV_NAMES)}.")
     module_name, factory_name = _REGISTRY[name].split(":")
     factory = getattr(importlib.import_module(module_name), factory_name)
     if factory_name == "make_fetch_env":

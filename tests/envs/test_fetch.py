@@ -1,0 +1,94 @@
+"""Tests of the Fetch task wrappers (torchrl_oc/envs/fetch.py)."""
+
+import pytest
+import torch
+from torchrl.envs import ParallelEnv, SerialEnv
+from torchrl.envs.utils import check_env_specs
+
+from torchrl_oc.envs import make_env
+from torchrl_oc.envs.fetch import FETCH_ENTITY_SLICES, FETCH_TASKS
+
+
+def make_pick_and_place():
+    return make_env("FetchPickAndPlace")
+
+
+@pytest.mark.parametrize("name", list(FETCH_TASKS))
+def test_specs_and_shapes(name):
+    env = make_env(name, max_episode_steps=10)
+    check_env_specs(env)
+    td = env.rollout(12, break_when_any_done=False)
+    assert td["next", "observation"].shape == (12, 10 if name == "FetchReach" else 25)
+    assert td["next", "observation"].dtype == torch.float32
+    assert td["next", "is_success"].shape == (12, 1)
+    assert td["next", "is_success"].dtype == torch.bool
+    assert td["next", "truncated"][9].all() and not td["next", "truncated"][8].any()
+    assert td["next", "step_count"][9].item() == 10
+    env.close()
+
+
+def test_observation_layout_matches_entities():
+    env = make_env("FetchPickAndPlace")
+    td = env.reset()
+    obs = td["observation"]
+    assert obs.shape == (25,)
+    assert max(s.stop for s in FETCH_ENTITY_SLICES.values()) == 25
+    # achieved_goal is the object position; relative position is object - gripper
+    torch.testing.assert_close(obs[FETCH_ENTITY_SLICES["object"]], td["achieved_goal"])
+    torch.testing.assert_close(
+        obs[FETCH_ENTITY_SLICES["object_rel_pos"]],
+        obs[FETCH_ENTITY_SLICES["object"]] - obs[FETCH_ENTITY_SLICES["gripper"]],
+    )
+    env.close()
+
+
+def test_pixels():
+    env = make_env("FetchPush", from_pixels=True, image_size=32)
+    check_env_specs(env)
+    td = env.rollout(3)
+    assert td["pixels"].shape == (3, 32, 32, 3)
+    assert td["pixels"].dtype == torch.uint8
+    assert td["pixels"].float().std() > 5  # a real image, not a blank buffer
+    assert "observation" in td.keys()
+    env.close()
+
+
+def test_seeding_is_reproducible():
+    def run():
+        env = make_env("FetchPickAndPlace")
+        env.set_seed(3)
+        torch.manual_seed(3)
+        td = env.rollout(5)
+        env.close()
+        return td
+
+    a, b = run(), run()
+    torch.testing.assert_close(a["observation"], b["observation"])
+    torch.testing.assert_close(a["desired_goal"], b["desired_goal"])
+    torch.testing.assert_close(a["action"], b["action"])
+
+
+def test_batched_envs():
+    serial = SerialEnv(2, make_pick_and_place)
+    check_env_specs(serial)
+    assert serial.rollout(3).batch_size == (2, 3)
+    serial.close()
+    parallel = ParallelEnv(2, make_pick_and_place)
+    check_env_specs(parallel)
+    assert parallel.rollout(3)["next", "is_success"].shape == (2, 3, 1)
+    parallel.close()
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"image_size": 0, "from_pixels": True}, "image_size"),
+        ({"max_episode_steps": 0}, "max_episode_steps"),
+        ({"pixels_only": True}, "from_pixels"),
+        ({"from_pixels": True, "camera": "nope"}, "Unknown camera"),
+        ({"control_kwargs": {"tol": 1.0}}, "control_labels"),
+    ],
+)
+def test_bad_arguments(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        make_env("FetchPush", **kwargs)
