@@ -76,11 +76,13 @@ def raw_fetch(name: str, pixels: bool, image_size: int):
 
 
 def raw_rot_table(pixels: bool, image_size: int):
-    from torchrl_oc.envs import fetch_rot_table
+    from torchrl_oc.envs.fetch_rot_table import FetchRotTableEnv
 
-    return fetch_rot_table.make_fetch_rot_table_gym_env(
-        from_pixels=pixels, image_size=image_size, max_episode_steps=50
-    )
+    kwargs = {"render_mode": "rgb_array", "width": image_size, "height": image_size}
+    env = gym.wrappers.TimeLimit(FetchRotTableEnv(**(kwargs if pixels else {})), 50)
+    if pixels:
+        set_fetch_camera(env, "external_camera_0")
+    return env
 
 
 def main() -> None:
