@@ -1,0 +1,453 @@
+"""Tests of torchrl_oc.envs.multi_object_rearrange (MuJoCo, real simulation and rendering)."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs import ParallelEnv, SerialEnv
+from torchrl.envs.utils import check_env_specs
+
+from torchrl_oc.envs import make_env
+from torchrl_oc.envs._rearrange_scene import (
+    HAND_START_XY,
+    PUCK_RADIUS,
+    PUSH_STARTS,
+    TOP_VIEW_CENTER,
+    TOP_VIEW_EXTENT,
+)
+from torchrl_oc.envs.multi_object_rearrange import (
+    MultiObjectRearrangeEnv,
+    make_multi_object_rearrange_env,
+    observation_slices,
+)
+
+
+def _project(xy: np.ndarray, size: int) -> np.ndarray:
+    """(row, col) pixel centre of table point xy in the orthographic top view of size x size."""
+    # image rows run along +x, columns along +y
+    rel = (np.asarray(xy) - TOP_VIEW_CENTER) / TOP_VIEW_EXTENT + 0.5
+    return rel * size - 0.5
+
+
+def _steps(env, actions) -> list:
+    """Step env with each action; return the list of "next" tensordicts."""
+    out = []
+    for a in actions:
+        td = TensorDict({"action": torch.as_tensor(a, dtype=torch.float32)}, [])
+        out.append(env.step(td)["next"])
+    return out
+
+
+@pytest.fixture(scope="module")
+def pixel_env():
+    env = MultiObjectRearrangeEnv(
+        3, mode="push", from_pixels=True, segmentation=True, goal_pixels=True
+    )
+    yield env
+    env.close()
+
+
+class TestSpecs:
+    @pytest.mark.parametrize("n_objects", [1, 4])
+    def test_state_only(self, n_objects):
+        env = MultiObjectRearrangeEnv(n_objects)
+        check_env_specs(env, seed=0)
+        td = env.rollout(4)
+        n = n_objects
+        assert td["observation"].shape == (4, 10 + 6 * n)
+        assert td["observation"].dtype == torch.float32
+        assert td["achieved_goal"].shape == (4, n, 2)
+        assert td["desired_goal"].shape == (4, n, 2)
+        assert td["objects"].batch_size == (4, n)
+        assert td["objects", "position"].shape == (4, n, 2)
+        assert td["next", "object_distance"].shape == (4, n)
+        for key in ("done", "terminated", "truncated", "is_success"):
+            assert td["next", key].shape == (4, 1) and td["next", key].dtype == torch.bool
+        assert td["next", "reward"].shape == (4, 1)
+        assert td["next", "reward"].dtype == torch.float32
+        assert td["next", "step_count"].squeeze(-1).tolist() == [1, 2, 3, 4]
+        assert td["step_count"].dtype == torch.int64
+        assert "pixels" not in td.keys()
+        # the observation holds the pucks' positions (layout of observation_slices)
+        sl = observation_slices(n)
+        obs_xy = td["next", "observation"][:, sl["objects_pos"]].reshape(4, n, 3)[..., :2]
+        torch.testing.assert_close(obs_xy, td["next", "achieved_goal"])
+        torch.testing.assert_close(
+            td["next", "observation"][:, sl["gripper_pos"]][:, 2],
+            torch.full((4,), 0.43),
+            atol=0.015,
+            rtol=0,
+        )
+        env.close()
+
+    def test_with_pixels_segmentation_goal(self, pixel_env):
+        check_env_specs(pixel_env, seed=0)
+        td = pixel_env.rollout(3)
+        assert td["pixels"].shape == (3, 64, 64, 3) and td["pixels"].dtype == torch.uint8
+        assert td["goal_pixels"].shape == (3, 64, 64, 3)
+        assert td["segmentation"].shape == (3, 64, 64)
+        assert td["segmentation"].dtype == torch.int64
+        assert td["goal_segmentation"].shape == (3, 64, 64)
+        assert td["segmentation"].max() <= 4 and td["segmentation"].min() >= 0
+
+    def test_image_size_and_full_actions(self):
+        env = MultiObjectRearrangeEnv(
+            2, action_mode="full", from_pixels=True, goal_pixels=False, image_size=(48, 80)
+        )
+        check_env_specs(env, seed=0)
+        assert env.action_spec.shape == (4,)
+        td = env.rollout(2)
+        assert td["pixels"].shape == (2, 48, 80, 3)
+        assert "goal_pixels" not in td.keys()
+        env.close()
+
+    def test_custom_keys(self):
+        env = MultiObjectRearrangeEnv(
+            2,
+            control_labels=True,
+            observation_key=("state", "vector"),
+            objects_position_key="objects_xy",
+            desired_goal_key=("goal", "xy"),
+            is_success_key="solved",
+            control_key=("labels", "control"),
+        )
+        check_env_specs(env, seed=0)
+        td = env.rollout(2)
+        assert td["state", "vector"].shape == (2, 22)
+        assert td["objects_xy"].shape == (2, 2, 2)
+        assert td["goal", "xy"].shape == (2, 2, 2)
+        assert td["next", "solved"].shape == (2, 1)
+        assert td["next", "labels", "control"].shape == (2, 2)
+        assert "observation" not in td.keys() and "objects" not in td.keys()
+        env.close()
+
+    def test_reward_types(self):
+        for reward_type in ("sum", "mean", "sparse"):
+            env = MultiObjectRearrangeEnv(3, reward_type=reward_type)
+            env.set_seed(3)
+            td = env.rollout(2)
+            d = td["next", "object_distance"]
+            expected = {
+                "sum": -d.sum(-1, keepdim=True),
+                "mean": -d.mean(-1, keepdim=True),
+                "sparse": -(~td["next", "is_success"]).float(),
+            }[reward_type]
+            torch.testing.assert_close(td["next", "reward"], expected)
+            env.close()
+
+    def test_make_env_registry_and_truncation(self):
+        env = make_env("MultiObjectRearrange", n_objects=2)
+        assert isinstance(env, MultiObjectRearrangeEnv)
+        assert env.max_episode_steps == (2 * 3 - 1) * 20
+        assert MultiObjectRearrangeEnv(2, mode="push").max_episode_steps == (2 * 3 - 1) * 15
+        env = make_multi_object_rearrange_env(n_objects=1, max_episode_steps=3)
+        td = env.rollout(10)  # stops at the first done
+        assert td.shape == (3,)
+        assert td["next", "truncated"].squeeze(-1).tolist() == [False, False, True]
+        assert td["next", "done"].squeeze(-1).tolist() == [False, False, True]
+        assert not td["next", "terminated"].any()
+        env.close()
+
+
+class TestResetAndSeeding:
+    def test_seed_reproducible(self):
+        a, b, c = (MultiObjectRearrangeEnv(3) for _ in range(3))
+        a.set_seed(7)
+        b.set_seed(7)
+        c.set_seed(8)
+        torch.manual_seed(0)
+        ta = a.rollout(5)
+        torch.manual_seed(0)
+        tb = b.rollout(5)
+        torch.manual_seed(0)
+        tc = c.rollout(5)
+        torch.testing.assert_close(ta["observation"], tb["observation"])
+        torch.testing.assert_close(ta["next", "observation"], tb["next", "observation"])
+        torch.testing.assert_close(ta["desired_goal"], tb["desired_goal"])
+        assert not torch.allclose(ta["desired_goal"], tc["desired_goal"])
+        assert not torch.allclose(ta["achieved_goal"][0], tc["achieved_goal"][0])
+        for env in (a, b, c):
+            env.close()
+
+    @pytest.mark.parametrize("mode", ["rearrange", "push"])
+    def test_starts_and_goals_do_not_overlap(self, mode):
+        env = MultiObjectRearrangeEnv(4, mode=mode)
+        env.set_seed(0)
+        starts = []
+        for _ in range(20):
+            td = env.reset()
+            for key in ("achieved_goal", "desired_goal"):
+                xy = td[key].numpy()
+                dist = np.linalg.norm(xy[:, None] - xy[None], axis=-1) + np.eye(4)
+                assert dist.min() >= 2 * PUCK_RADIUS, (key, xy)
+            start = td["achieved_goal"].numpy()
+            assert np.linalg.norm(start - HAND_START_XY, axis=-1).min() >= 0.07
+            starts.append(start)
+            assert not td["is_success"].item()
+        starts = np.stack(starts)
+        if mode == "push":
+            np.testing.assert_allclose(
+                starts, np.broadcast_to(PUSH_STARTS, starts.shape), atol=1e-3
+            )
+        else:
+            assert starts.std(0).min() > 0.03  # random starts
+        env.close()
+
+    def test_reset_restores_arm(self):
+        env = MultiObjectRearrangeEnv(1)
+        env.set_seed(0)
+        td0 = env.reset()
+        env.rollout(10, auto_reset=False, tensordict=td0)
+        td1 = env.reset()
+        sl = observation_slices(1)["gripper_pos"]
+        torch.testing.assert_close(td0["observation"][sl], td1["observation"][sl])
+        assert td1["step_count"].item() == 0
+        env.close()
+
+
+class TestBatched:
+    def test_serial_env(self):
+        env = SerialEnv(2, functools.partial(MultiObjectRearrangeEnv, 2))
+        check_env_specs(env, seed=0)
+        td = env.rollout(3)
+        assert td["objects", "position"].shape == (2, 3, 2, 2)
+        assert td["objects"].batch_size == (2, 3, 2)
+        env.close()
+
+    def test_parallel_env(self):
+        env = ParallelEnv(
+            2,
+            functools.partial(MultiObjectRearrangeEnv, 2, from_pixels=True, segmentation=True),
+            mp_start_method="spawn",
+        )
+        try:
+            check_env_specs(env, seed=0)
+            td = env.rollout(3)
+            assert td["pixels"].shape == (2, 3, 64, 64, 3)
+            assert td["goal_pixels"].shape == (2, 3, 64, 64, 3)
+            # different seeds per worker: different goals
+            assert not torch.equal(td["desired_goal"][0, 0], td["desired_goal"][1, 0])
+        finally:
+            env.close()
+
+
+class TestRendering:
+    def test_segmentation_ids_match_objects(self, pixel_env):
+        env = pixel_env
+        env.set_seed(0)
+        td = env.reset()
+        seg = td["segmentation"].numpy()
+        assert set(np.unique(seg)) == {0, 1, 2, 3, 4}
+        for k, xy in enumerate(td["achieved_goal"].numpy()):
+            rows, cols = np.nonzero(seg == k + 1)
+            centroid = np.array([rows.mean(), cols.mean()])
+            np.testing.assert_allclose(centroid, _project(xy, 64), atol=1.0)
+            # the blob has the puck's area (radius 0.035 m, 64 px for 0.74 m)
+            area = np.pi * (PUCK_RADIUS / TOP_VIEW_EXTENT * 64) ** 2
+            assert 0.6 * area < rows.size < 1.5 * area
+        # the pixels show the pucks' colours where their ids are
+        pixels = td["pixels"].numpy().astype(int)
+        red = pixels[seg == 1].mean(0)
+        assert red[0] > 150 and red[1] < 100 and red[2] < 100
+        # moving puck 1 moves its id blob (and only it)
+        xy = td["achieved_goal"].numpy().copy()
+        xy[1] += [0.1, -0.05]
+        env.sim.set_object_xy(xy)
+        _, seg2 = env._get_renderer().render(env.sim.data, rgb=False, segmentation=True)
+        rows, cols = np.nonzero(seg2 == 2)
+        np.testing.assert_allclose([rows.mean(), cols.mean()], _project(xy[1], 64), atol=1.0)
+        np.testing.assert_array_equal(seg2 == 1, seg == 1)
+        # the robot has the last id
+        assert (seg == 4).sum() > 20
+
+    def test_goal_pixels_show_objects_at_goals(self):
+        env = MultiObjectRearrangeEnv(
+            3, from_pixels=True, segmentation=True, goal_pixels=True, goal_hide_arm=False
+        )
+        env.set_seed(1)
+        td = env.reset()
+        goal_xy = td["desired_goal"].numpy()
+        # teleport the pucks to their goals and render: identical to the goal image
+        state = env.sim.get_state()
+        env.sim.set_object_xy(goal_xy)
+        image, labels = env._get_renderer().render(env.sim.data, segmentation=True)
+        np.testing.assert_array_equal(td["goal_pixels"].numpy(), image)
+        np.testing.assert_array_equal(td["goal_segmentation"].numpy(), labels)
+        env.sim.set_state(state)
+        # the reset state was restored: the observed image shows the pucks at their starts
+        assert not torch.equal(td["pixels"], td["goal_pixels"])
+        for k in range(3):
+            rows, cols = np.nonzero(td["goal_segmentation"].numpy() == k + 1)
+            np.testing.assert_allclose(
+                [rows.mean(), cols.mean()], _project(goal_xy[k], 64), atol=1.0
+            )
+        # constant within the episode
+        steps = _steps(env, [[1.0, 0.0], [0.0, 1.0]])
+        for nxt in steps:
+            assert torch.equal(nxt["goal_pixels"], td["goal_pixels"])
+        assert not torch.equal(steps[-1]["pixels"], td["pixels"])  # the arm moved
+        env.close()
+
+    def test_goal_hides_arm(self, pixel_env):
+        td = pixel_env.reset()
+        assert (td["segmentation"] == 4).any()
+        assert not (td["goal_segmentation"] == 4).any()
+        assert set(td["goal_segmentation"].unique().tolist()) == {0, 1, 2, 3}
+
+
+class TestDynamics:
+    def test_actions_move_the_gripper(self):
+        env = MultiObjectRearrangeEnv(1, mode="push")
+        env.reset()
+        sl = observation_slices(1)["gripper_pos"]
+        start = env.sim.grip_pos()
+        steps = _steps(env, [[1.0, 0.0]] * 4)
+        moved = steps[-1]["observation"][sl].numpy() - start
+        assert moved[0] > 0.1 and abs(moved[1]) < 0.02 and abs(moved[2]) < 0.01
+        steps = _steps(env, [[0.0, -1.0]] * 4)
+        moved2 = steps[-1]["observation"][sl].numpy() - start
+        assert moved2[1] < -0.1
+        env.close()
+
+    def test_full_action_mode_lifts_and_opens(self):
+        env = MultiObjectRearrangeEnv(1, mode="push", action_mode="full")
+        env.reset()
+        sl = observation_slices(1)
+        start = env.sim.grip_pos()
+        nxt = _steps(env, [[0.0, 0.0, 1.0, 1.0]] * 5)[-1]
+        assert nxt["observation"][sl["gripper_pos"]][2] > start[2] + 0.1
+        assert (nxt["observation"][sl["gripper_state"]] > 0.02).all()  # fingers opened
+        env.close()
+
+    def test_scripted_push_moves_puck(self):
+        env = MultiObjectRearrangeEnv(3, mode="push")
+        env.reset()
+        puck = PUSH_STARTS[0]  # (1.22, 0.60); the gripper starts at (1.10, 0.75)
+        start_xy = env.sim.object_xy()
+        for target in ([puck[0] - 0.08, puck[1]], [puck[0] + 0.05, puck[1]]):
+            for _ in range(30):
+                grip = env.sim.grip_pos()[:2]
+                _steps(env, [np.clip((np.array(target) - grip) / 0.05, -1, 1)])
+        end_xy = env.sim.object_xy()
+        assert end_xy[0, 0] - start_xy[0, 0] > 0.08  # pushed along +x
+        assert abs(end_xy[0, 1] - start_xy[0, 1]) < 0.04
+        np.testing.assert_allclose(end_xy[1:], start_xy[1:], atol=1e-3)  # others untouched
+        env.close()
+
+    def test_success_when_objects_at_goals(self):
+        env = MultiObjectRearrangeEnv(2, terminate_on_success=True)
+        env.set_seed(2)
+        td = env.reset()
+        assert not td["is_success"].item()
+        env.sim.set_object_xy(td["desired_goal"].numpy())
+        nxt = _steps(env, [[0.0, 0.0]])[0]
+        assert nxt["is_success"].item() and nxt["terminated"].item() and nxt["done"].item()
+        assert (nxt["object_distance"] < 0.05).all()
+        assert nxt["reward"].item() == pytest.approx(-nxt["object_distance"].sum().item())
+        # one puck away from its goal: no success
+        xy = td["desired_goal"].numpy().copy()
+        xy[0, 0] += 0.07
+        env.sim.set_object_xy(xy)
+        nxt = _steps(env, [[0.0, 0.0]])[0]
+        assert not nxt["is_success"].item() and not nxt["done"].item()
+        env.close()
+
+
+class TestControlLabels:
+    def test_specs_and_reset(self):
+        env = MultiObjectRearrangeEnv(2, control_labels=True)
+        check_env_specs(env, seed=0)
+        td = env.reset()
+        assert td["control"].shape == (2,) and td["control"].dtype == torch.bool
+        assert not td["control"].any() and not td["contact"].any()
+        env.close()
+
+    def test_labels_do_not_change_the_real_step(self):
+        plain = MultiObjectRearrangeEnv(3, mode="push")
+        labelled = MultiObjectRearrangeEnv(3, mode="push", control_labels=True)
+        plain.reset()
+        labelled.reset()
+        actions = [[-0.2, -1.0]] * 3 + [[1.0, 0.0]] * 6  # towards and into puck 0
+        a = _steps(plain, actions)
+        b = _steps(labelled, actions)
+        for x, y in zip(a, b):
+            assert torch.equal(x["observation"], y["observation"])
+        assert any(y["control"][0] for y in b)  # the simulation ran and found control
+        plain.close()
+        labelled.close()
+
+    def test_scripted_push_has_control_and_contact_on_the_pushed_puck(self):
+        env = MultiObjectRearrangeEnv(3, mode="push", control_labels=True)
+        env.reset()
+        puck = PUSH_STARTS[0]
+        control, contact = [], []
+        for target in ([puck[0] - 0.08, puck[1]], [puck[0] + 0.05, puck[1]]):
+            for _ in range(15):
+                grip = env.sim.grip_pos()[:2]
+                nxt = _steps(env, [np.clip((np.array(target) - grip) / 0.05, -1, 1)])[0]
+                control.append(nxt["control"])
+                contact.append(nxt["contact"])
+        control, contact = torch.stack(control), torch.stack(contact)
+        assert control[:, 0].sum() >= 3 and contact[:, 0].any()
+        assert not control[:, 1:].any() and not contact[:, 1:].any()  # untouched pucks
+        assert not control[0].any()  # the first step: the gripper is out of reach
+        # a puck touching the gripper after step t can be moved by the action at t + 1
+        touching = contact[:-1, 0].nonzero().squeeze(-1)
+        assert control[touching + 1, 0].all()
+        env.close()
+
+
+class TestBadArgs:
+    @pytest.mark.parametrize("n_objects", [0, 5])
+    def test_n_objects_range(self, n_objects):
+        with pytest.raises(ValueError, match="n_objects must be in 1..4"):
+            MultiObjectRearrangeEnv(n_objects)
+
+    def test_n_objects_type(self):
+        with pytest.raises(TypeError, match="n_objects must be an int"):
+            MultiObjectRearrangeEnv(2.0)
+
+    @pytest.mark.parametrize(
+        "kwargs, name",
+        [
+            ({"mode": "stack"}, "mode"),
+            ({"action_mode": "joint"}, "action_mode"),
+            ({"reward_type": "dense"}, "reward_type"),
+            ({"camera": "side"}, "camera"),
+        ],
+    )
+    def test_unknown_options(self, kwargs, name):
+        with pytest.raises(ValueError, match=f"Unknown {name}="):
+            MultiObjectRearrangeEnv(2, **kwargs)
+
+    def test_bad_sizes(self):
+        with pytest.raises(ValueError, match="image_size"):
+            MultiObjectRearrangeEnv(2, from_pixels=True, image_size=0)
+        with pytest.raises(ValueError, match="max_episode_steps"):
+            MultiObjectRearrangeEnv(2, max_episode_steps=0)
+        with pytest.raises(ValueError, match="control_tol"):
+            MultiObjectRearrangeEnv(2, control_labels=True, control_tol=-1.0)
+        with pytest.raises(ValueError, match="control_gate_distance"):
+            MultiObjectRearrangeEnv(2, control_labels=True, control_gate_distance=0.0)
+        env = MultiObjectRearrangeEnv(4, object_range=(0.01, 0.01))
+        with pytest.raises(RuntimeError, match="enlarge object_range"):
+            env.reset()
+
+    def test_bad_action_shape(self):
+        env = MultiObjectRearrangeEnv(1)
+        env.reset()
+        with pytest.raises(ValueError, match="action of shape"):
+            _steps(env, [[0.0, 0.0, 0.0, 0.0]])
+
+    def test_rendering_without_gl_backend(self, monkeypatch):
+        monkeypatch.setenv("MUJOCO_GL", "no-such-backend")
+        with pytest.raises(RuntimeError, match="MUJOCO_GL"):
+            MultiObjectRearrangeEnv(2, from_pixels=True)
+        with pytest.raises(RuntimeError, match="MUJOCO_GL"):
+            MultiObjectRearrangeEnv(2, segmentation=True)
+        # state-only envs do not need GL
+        MultiObjectRearrangeEnv(2).close()

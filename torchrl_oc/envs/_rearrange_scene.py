@@ -1,0 +1,559 @@
+"""MuJoCo simulation and rendering of the MultiObjectRearrange scene (no TorchRL here).
+
+The scene is the Fetch robot of gymnasium-robotics (``fetch/push.xml``, or
+``fetch/pick_and_place.xml`` when the gripper fingers are actuated) with the original block
+removed, ``n_objects`` distinctly coloured pucks (cylinders, radius 0.035 m, height 0.04 m) on
+the table and two top-down cameras above the table centre: ``"top"`` (orthographic, sees a
+0.74 m square: the whole table) and ``"top_perspective"`` (fovy 45 degrees). In the images the
+robot is at the top, +x points down and +y to the right. The arm is driven through the
+Fetch mocap weld exactly like gymnasium-robotics does (``mocap_set_action``: the mocap is reset
+onto the gripper body, then displaced), 20 substeps of 0.002 s per control step.
+
+:class:`RearrangeSim` holds the ``MjModel`` / ``MjData`` pair and the task geometry,
+:class:`SceneRenderer` renders RGB and per-pixel entity ids of one camera from one scene update.
+The TorchRL environment lives in :mod:`torchrl_oc.envs.multi_object_rearrange`.
+
+Examples:
+    >>> import numpy as np
+    >>> from torchrl_oc.envs._rearrange_scene import RearrangeSim
+    >>> sim = RearrangeSim(2)
+    >>> sim.reset(np.array([[1.2, 0.6], [1.4, 0.9]]))
+    >>> sim.object_pos().shape
+    (2, 3)
+    >>> sim.step(np.array([1.0, 0.0]))  # move the gripper along +x
+    >>> sim.observation().shape == (sim.observation_dim,)
+    True
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Literal
+
+import gymnasium_robotics
+import mujoco
+import numpy as np
+from gymnasium_robotics.utils import mujoco_utils
+
+from torchrl_oc.envs._rendering import gl_context_class
+
+#: xy of the table centre and its half extents (the table top is at z = 0.4 m).
+TABLE_CENTER = np.array([1.3, 0.75])
+TABLE_HALF_EXTENT = np.array([0.25, 0.35])
+TABLE_TOP_Z = 0.4
+PUCK_RADIUS = 0.035
+PUCK_HALF_HEIGHT = 0.02
+PUCK_MASS = 1.0
+#: RGBA of the pucks' materials, in object order (red, green, blue, yellow). The lights of the
+#: Fetch scene brighten a surface facing the camera about 1.5x: these render saturated.
+PUCK_COLORS = np.array(
+    [
+        [0.60, 0.04, 0.04, 1.0],
+        [0.05, 0.50, 0.08, 1.0],
+        [0.05, 0.15, 0.65, 1.0],
+        [0.62, 0.52, 0.02, 1.0],
+    ]
+)
+MAX_OBJECTS = len(PUCK_COLORS)
+#: xy where the gripper starts every episode: at the robot's edge of the table, where the arm
+#: hides little of the table from the top camera.
+HAND_START_XY = np.array([1.10, 0.75])
+#: Height of the grip site in planar mode: the fingers then span z 0.41-0.46, the pucks' side.
+HAND_PUSH_Z = 0.43
+#: The gripper target is clipped to this box (x, y, z); planar mode holds z at HAND_PUSH_Z.
+#: It is inset 5 cm from the table edges so that a puck pushed ahead of the gripper stays on
+#: the table (the rims along the edges stop it there).
+HAND_LOW = np.array([1.10, 0.45, 0.415])
+HAND_HIGH = np.array([1.50, 1.05, 0.75])
+#: Side of the square seen by the orthographic camera ``"top"`` (metres), centred on
+#: xy (1.28, 0.75): the table (x 1.05-1.55, y 0.4-1.1) and the robot's base at the top.
+TOP_VIEW_EXTENT = 0.74
+#: xy of the centre of the ``"top"`` view.
+TOP_VIEW_CENTER = np.array([1.28, 0.75])
+#: Fixed start positions of the pucks in ``mode="push"`` (the first ``n_objects`` are used).
+PUSH_STARTS = np.array([[1.22, 0.60], [1.22, 0.90], [1.44, 0.60], [1.44, 0.90]])
+
+_FETCH_INITIAL_QPOS = {"robot0:slide0": 0.405, "robot0:slide1": 0.48, "robot0:slide2": 0.0}
+_FINGER_JOINTS = ("robot0:r_gripper_finger_joint", "robot0:l_gripper_finger_joint")
+_ASSETS = os.path.join(os.path.dirname(gymnasium_robotics.__file__), "envs", "assets", "fetch")
+
+
+def build_rearrange_spec(
+    n_objects: int, *, actuated_fingers: bool = False, offscreen_size: int = 64
+) -> mujoco.MjSpec:
+    """Build the ``MjSpec`` of the scene: Fetch, table, ``n_objects`` pucks, camera ``"top"``.
+
+    Args:
+        n_objects: number of pucks, 1 to 4.
+        actuated_fingers: start from ``pick_and_place.xml`` (two position actuators on the
+            fingers) instead of ``push.xml`` (passive fingers).
+        offscreen_size: minimum offscreen framebuffer width and height in pixels.
+
+    Returns:
+        the uncompiled spec; ``spec.compile()`` gives the ``MjModel``.
+    """
+    if not 1 <= n_objects <= MAX_OBJECTS:
+        raise ValueError(f"n_objects must be in 1..{MAX_OBJECTS}, got {n_objects}.")
+    xml = "pick_and_place.xml" if actuated_fingers else "push.xml"
+    spec = mujoco.MjSpec.from_file(os.path.join(_ASSETS, xml))
+    spec.delete(spec.body("object0"))
+    spec.delete(spec.site("target0"))
+    # the mocap's green cross-hair geoms would show in the top view: remove them
+    for geom in list(spec.body("robot0:mocap").geoms):
+        spec.delete(geom)
+    # Collision groups (contype / conaffinity bits): pucks (2 / 2|4) touch each other, the robot
+    # (1 / 1|2) and the puck-only table surface (4 / 0): an analytic plane at the table top
+    # plus four low rims along the table edges that keep the pucks on the table (invisible,
+    # group 3). Pucks skip the table box and the floor: cylinder-plane contacts are ~2x cheaper
+    # to simulate than cylinder-box ones.
+    for geom in spec.geoms:
+        if geom.parent.name.startswith("robot0:"):
+            geom.conaffinity = 1 | 2
+    (cx, cy), (hx, hy) = TABLE_CENTER, TABLE_HALF_EXTENT
+    spec.worldbody.add_geom(
+        name="puck_table_top",
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        pos=[cx, cy, TABLE_TOP_Z],
+        size=[hx, hy, 1.0],
+        contype=4,
+        conaffinity=0,
+        group=3,
+    )
+    rim_half_height, t = 0.03, 0.02  # rim half height and half thickness
+    for name, pos, size in (
+        ("rim_x_low", [cx - hx - t, cy, 0.0], [t, hy + 2 * t, rim_half_height]),
+        ("rim_x_high", [cx + hx + t, cy, 0.0], [t, hy + 2 * t, rim_half_height]),
+        ("rim_y_low", [cx, cy - hy - t, 0.0], [hx + 2 * t, t, rim_half_height]),
+        ("rim_y_high", [cx, cy + hy + t, 0.0], [hx + 2 * t, t, rim_half_height]),
+    ):
+        pos[2] = TABLE_TOP_Z + rim_half_height
+        spec.worldbody.add_geom(
+            name=name,
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            pos=pos,
+            size=size,
+            contype=4,
+            conaffinity=0,
+            group=3,
+        )
+    for k in range(n_objects):
+        # parked beside the table (resting on the puck-only plane) until a reset places them
+        body = spec.worldbody.add_body(
+            name=f"object{k}", pos=[2.0, 0.3 + 0.2 * k, TABLE_TOP_Z + PUCK_HALF_HEIGHT]
+        )
+        body.add_freejoint(name=f"object{k}:joint")
+        # matte (no specular highlight) so that the colours stay distinct from above
+        spec.add_material(
+            name=f"object{k}_mat", rgba=PUCK_COLORS[k].tolist(), specular=0.0, shininess=0.0
+        )
+        body.add_geom(
+            name=f"object{k}",
+            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+            size=[PUCK_RADIUS, PUCK_HALF_HEIGHT, 0.0],
+            material=f"object{k}_mat",
+            mass=PUCK_MASS,
+            condim=3,
+            contype=2,
+            conaffinity=2 | 4,
+        )
+    # orthographic top view: pixel position is linear in table xy and the arm, which is
+    # closer to the camera than the pucks, is not magnified (less occlusion)
+    top = spec.worldbody.add_camera(
+        name="top",
+        pos=[TOP_VIEW_CENTER[0], TOP_VIEW_CENTER[1], 1.3],
+        quat=[0.7071, 0.0, 0.0, 0.7071],
+        fovy=TOP_VIEW_EXTENT,
+    )
+    top.proj = mujoco.mjtProjection.mjPROJ_ORTHOGRAPHIC
+    spec.worldbody.add_camera(
+        name="top_perspective",
+        pos=[1.3, 0.75, 1.3],
+        quat=[0.7071, 0.0, 0.0, 0.7071],
+        fovy=45.0,
+    )
+    spec.visual.global_.offwidth = max(offscreen_size, 64)
+    spec.visual.global_.offheight = max(offscreen_size, 64)
+    # no multisampling: 2x faster on software GL, and segmentation ids are not blended
+    spec.visual.quality.offsamples = 0
+    return spec
+
+
+class RearrangeSim:
+    """The MultiObjectRearrange simulation: Fetch arm on mocap, ``n_objects`` pucks.
+
+    Args:
+        n_objects: number of pucks, 1 to 4.
+        action_mode: ``"xy"`` (2-d planar gripper displacement in [-1, 1], gripper held at
+            puck height, fingers closed) or ``"full"`` (the 4-d Fetch action: xyz displacement
+            and finger opening, fingers actuated).
+        action_scale: metres of gripper displacement per unit action (Fetch: 0.05).
+        n_substeps: MuJoCo steps of 0.002 s per control step (Fetch: 20).
+        offscreen_size: minimum offscreen framebuffer size for rendering.
+
+    The observation vector (:meth:`observation`, length ``10 + 6 * n_objects``) is laid out as
+    :func:`observation_slices` describes: gripper position (3), gripper linear velocity * dt
+    (3), finger joint positions (2), finger joint velocities * dt (2), then the xyz positions of
+    all pucks (3 each), then their linear velocities * dt (3 each). Velocities are scaled by the
+    control period dt like in Fetch.
+
+    Examples:
+        >>> import numpy as np
+        >>> sim = RearrangeSim(1)
+        >>> sim.reset(np.array([[1.3, 0.75]]))
+        >>> before = sim.grip_pos()
+        >>> for _ in range(3):
+        ...     sim.step(np.array([0.0, 1.0]))  # +y, 5 cm per step at most
+        >>> bool(0.08 < sim.grip_pos()[1] - before[1] < 0.16)
+        True
+        >>> sim.observation()[observation_slices(1)["object0_pos"]].round(2).tolist()
+        [1.3, 0.75, 0.42]
+    """
+
+    def __init__(
+        self,
+        n_objects: int,
+        *,
+        action_mode: Literal["xy", "full"] = "xy",
+        action_scale: float = 0.05,
+        n_substeps: int = 20,
+        offscreen_size: int = 64,
+    ) -> None:
+        if action_mode not in ("xy", "full"):
+            raise ValueError(f"action_mode must be 'xy' or 'full', got {action_mode!r}.")
+        self.n_objects = n_objects
+        self.action_mode = action_mode
+        self.action_scale = float(action_scale)
+        self.n_substeps = int(n_substeps)
+        self.model = build_rearrange_spec(
+            n_objects, actuated_fingers=action_mode == "full", offscreen_size=offscreen_size
+        ).compile()
+        self.data = mujoco.MjData(self.model)
+        self.dt = self.n_substeps * self.model.opt.timestep
+        m = self.model
+        self._grip_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "robot0:grip")
+        self._gripper_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "robot0:gripper_link")
+        self._object_bodies = np.array(
+            [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"object{k}") for k in range(n_objects)]
+        )
+        joints = [m.joint(f"object{k}:joint") for k in range(n_objects)]
+        self._object_qpos = np.array([m.jnt_qposadr[j.id] for j in joints])
+        self._object_dof = np.array([m.jnt_dofadr[j.id] for j in joints])
+        fingers = [m.joint(name).id for name in _FINGER_JOINTS]
+        self._finger_qpos = np.array([m.jnt_qposadr[j] for j in fingers])
+        self._finger_dof = np.array([m.jnt_dofadr[j] for j in fingers])
+        self._base_slide_qpos = m.jnt_qposadr[m.joint("robot0:slide0").id]
+        self._jac = np.zeros((3, m.nv))
+        self._saved: mujoco.MjData | None = None
+        self.geom_labels = self._make_geom_labels()
+        self._setup_arm()
+        self._initial_state = self.get_state()
+
+    @property
+    def observation_dim(self) -> int:
+        """Length of :meth:`observation`."""
+        return 10 + 6 * self.n_objects
+
+    @property
+    def action_dim(self) -> int:
+        """2 for ``action_mode="xy"``, 4 for ``"full"``."""
+        return 2 if self.action_mode == "xy" else 4
+
+    def _make_geom_labels(self) -> np.ndarray:
+        """Entity id per geom: 0 background, k + 1 for puck k, n_objects + 1 for the robot."""
+        m = self.model
+        labels = np.zeros(m.ngeom, dtype=np.int64)
+        for g in range(m.ngeom):
+            body = m.body(m.geom_bodyid[g]).name
+            if body.startswith("robot0:"):
+                labels[g] = self.n_objects + 1
+        for k in range(self.n_objects):
+            labels[m.geom(f"object{k}").id] = k + 1
+        return labels
+
+    def _setup_arm(self) -> None:
+        """Fetch's ``_env_setup``, then lower the gripper to its start pose."""
+        m, d = self.model, self.data
+        for name, value in _FETCH_INITIAL_QPOS.items():
+            mujoco_utils.set_joint_qpos(m, d, name, value)
+        mujoco_utils.reset_mocap_welds(m, d)
+        mujoco.mj_forward(m, d)
+        d.mocap_quat[0] = [1.0, 0.0, 1.0, 0.0]
+        target = np.array([HAND_START_XY[0], HAND_START_XY[1], HAND_PUSH_Z])
+        for _ in range(15):
+            d.mocap_pos[0] = d.xpos[self._gripper_body] + (target - self.grip_pos())
+            mujoco.mj_step(m, d, nstep=self.n_substeps)
+        d.qvel[:] = 0.0
+        d.time = 0.0
+        mujoco.mj_forward(m, d)
+
+    # -- state ----------------------------------------------------------------------------
+    def get_state(self) -> np.ndarray:
+        """The full integration state (``mjSTATE_INTEGRATION``, mocap included)."""
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        state = np.empty(mujoco.mj_stateSize(self.model, spec))
+        mujoco.mj_getState(self.model, self.data, state, spec)
+        return state
+
+    def set_state(self, state: np.ndarray) -> None:
+        """Restore a state from :meth:`get_state` and recompute the kinematics."""
+        mujoco.mj_setState(self.model, self.data, state, mujoco.mjtState.mjSTATE_INTEGRATION)
+        mujoco.mj_forward(self.model, self.data)
+
+    def reset(self, object_xy: np.ndarray) -> None:
+        """Restore the start pose of the arm and put the pucks at ``object_xy`` ([N, 2]), at rest."""
+        mujoco.mj_resetData(self.model, self.data)
+        mujoco.mj_setState(
+            self.model, self.data, self._initial_state, mujoco.mjtState.mjSTATE_INTEGRATION
+        )
+        self.set_object_xy(object_xy)
+
+    def set_object_xy(self, object_xy: np.ndarray) -> None:
+        """Teleport the pucks upright to ``object_xy`` ([N, 2]) on the table, at rest."""
+        d = self.data
+        object_xy = np.asarray(object_xy, dtype=np.float64).reshape(self.n_objects, 2)
+        for k in range(self.n_objects):
+            a = self._object_qpos[k]
+            d.qpos[a : a + 2] = object_xy[k]
+            d.qpos[a + 2] = TABLE_TOP_Z + PUCK_HALF_HEIGHT
+            d.qpos[a + 3 : a + 7] = [1.0, 0.0, 0.0, 0.0]
+            v = self._object_dof[k]
+            d.qvel[v : v + 6] = 0.0
+        mujoco.mj_forward(self.model, d)
+
+    # -- dynamics -------------------------------------------------------------------------
+    def step(self, action: np.ndarray) -> None:
+        """Apply one control step: move the mocap target by the scaled action, simulate."""
+        m, d = self.model, self.data
+        action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        grip = self.grip_pos()
+        target = grip.copy()
+        if self.action_mode == "xy":
+            target[:2] += action[:2] * self.action_scale
+            target[2] = HAND_PUSH_Z
+        else:
+            target += action[:3] * self.action_scale
+            # gymnasium-robotics: both fingers get the same position control
+            d.ctrl[:] = d.qpos[self._finger_qpos] + action[3]
+        target = np.clip(target, HAND_LOW, HAND_HIGH)
+        # mujoco_utils.mocap_set_action: mocap reset onto the welded body, then displaced
+        d.mocap_pos[0] = d.xpos[self._gripper_body] + (target - grip)
+        d.mocap_quat[0] = [1.0, 0.0, 1.0, 0.0]
+        mujoco.mj_step(m, d, nstep=self.n_substeps)
+        if self.action_mode == "xy":
+            # fingers blocked closed, like FetchPush's block_gripper
+            d.qpos[self._finger_qpos] = 0.0
+        # positions and contacts of the new state (mj_step leaves them one substep behind), so
+        # that readings, and a state restored with set_state, match the integrated state
+        mujoco.mj_forward(m, d)
+
+    def counterfactual_spread(self, actions: np.ndarray, real_action: np.ndarray) -> np.ndarray:
+        """Take the real step; return how far apart each puck's next xy could be, [N].
+
+        Steps a copy of the state with each of ``actions`` ([K, action_dim]), restores it
+        (the whole ``MjData``, bit-exact), then steps with ``real_action``. The result is the
+        largest distance between the pucks' next xy over the K + 1 outcomes: 0 for a puck no
+        action can affect.
+        """
+        m, d = self.model, self.data
+        if self._saved is None:
+            self._saved = mujoco.MjData(m)
+        mujoco.mj_copyData(self._saved, m, d)
+        outcomes = []
+        for action in actions:
+            self.step(action)
+            outcomes.append(self.object_xy())
+            mujoco.mj_copyData(d, m, self._saved)
+        self.step(real_action)
+        outcomes.append(self.object_xy())
+        xy = np.stack(outcomes, axis=1)  # [N, K + 1, 2]
+        return np.linalg.norm(xy[:, :, None] - xy[:, None], axis=-1).max(axis=(1, 2))
+
+    def gripper_object_contacts(self) -> np.ndarray:
+        """Whether each puck touches a robot geom in the current state, [N] bool."""
+        d = self.data
+        out = np.zeros(self.n_objects, dtype=bool)
+        ncon = d.ncon
+        if ncon:
+            l1 = self.geom_labels[d.contact.geom1[:ncon]]
+            l2 = self.geom_labels[d.contact.geom2[:ncon]]
+            robot = self.n_objects + 1
+            for a, b in ((l1, l2), (l2, l1)):
+                hit = a[(b == robot) & (a >= 1) & (a <= self.n_objects)]
+                out[hit - 1] = True
+        return out
+
+    def gripper_object_distance(self) -> np.ndarray:
+        """Distance from the grip site to each puck's centre, [N]."""
+        return np.linalg.norm(self.object_pos() - self.grip_pos(), axis=-1)
+
+    # -- readings -------------------------------------------------------------------------
+    def grip_pos(self) -> np.ndarray:
+        """World position of the grip site (between the fingers), [3]."""
+        return self.data.site_xpos[self._grip_site].copy()
+
+    def object_pos(self) -> np.ndarray:
+        """World positions of the pucks' centres, [N, 3]."""
+        return self.data.xpos[self._object_bodies].copy()
+
+    def object_xy(self) -> np.ndarray:
+        """xy of the pucks, [N, 2]."""
+        return self.data.xpos[self._object_bodies, :2].copy()
+
+    def observation(self) -> np.ndarray:
+        """The flat state vector (layout in the class docstring), float64."""
+        m, d = self.model, self.data
+        mujoco.mj_jacSite(m, d, self._jac, None, self._grip_site)
+        grip_velp = self._jac @ d.qvel * self.dt
+        obj_vel = np.stack([d.qvel[v : v + 3] for v in self._object_dof]) * self.dt
+        return np.concatenate(
+            [
+                d.site_xpos[self._grip_site],
+                grip_velp,
+                d.qpos[self._finger_qpos],
+                d.qvel[self._finger_dof] * self.dt,
+                self.object_pos().ravel(),
+                obj_vel.ravel(),
+            ]
+        )
+
+    def hide_arm(self) -> None:
+        """Slide the robot base 2 m back (kinematics only) so the camera does not see it.
+
+        Only for rendering: restore the state with :meth:`set_state` afterwards.
+        """
+        self.data.qpos[self._base_slide_qpos] -= 2.0
+        mujoco.mj_kinematics(self.model, self.data)
+
+
+def observation_slices(n_objects: int) -> dict[str, slice]:
+    """Name -> slice of the observation vector of :class:`RearrangeSim` with ``n_objects`` pucks.
+
+    Keys: ``"gripper_pos"``, ``"gripper_velp"``, ``"gripper_state"``, ``"gripper_vel"``,
+    ``"object{k}_pos"`` and ``"object{k}_velp"`` for each puck k, ``"objects_pos"`` and
+    ``"objects_velp"`` (all pucks).
+    """
+    out = {
+        "gripper_pos": slice(0, 3),
+        "gripper_velp": slice(3, 6),
+        "gripper_state": slice(6, 8),
+        "gripper_vel": slice(8, 10),
+    }
+    pos0, vel0 = 10, 10 + 3 * n_objects
+    for k in range(n_objects):
+        out[f"object{k}_pos"] = slice(pos0 + 3 * k, pos0 + 3 * k + 3)
+    for k in range(n_objects):
+        out[f"object{k}_velp"] = slice(vel0 + 3 * k, vel0 + 3 * k + 3)
+    out["objects_pos"] = slice(pos0, vel0)
+    out["objects_velp"] = slice(vel0, vel0 + 3 * n_objects)
+    return out
+
+
+class SceneRenderer:
+    """Offscreen renderer of one fixed camera: RGB and per-pixel entity ids, one scene update.
+
+    Args:
+        model: the compiled model (its offscreen buffer must be at least ``height x width``).
+        height: image height in pixels.
+        width: image width in pixels.
+        camera: name of the fixed camera.
+        geom_labels: int64 [ngeom] label of each geom (segmentation output); 0 for
+            non-geom pixels and the background.
+
+    Call :meth:`close` when done (it frees the GL context).
+
+    Examples:
+        >>> import numpy as np
+        >>> sim = RearrangeSim(2)
+        >>> sim.reset(np.array([[1.2, 0.6], [1.4, 0.9]]))
+        >>> renderer = SceneRenderer(sim.model, 64, 64, geom_labels=sim.geom_labels)
+        >>> rgb, ids = renderer.render(sim.data, segmentation=True)
+        >>> rgb.shape, rgb.dtype, ids.shape, sorted(np.unique(ids).tolist())
+        ((64, 64, 3), dtype('uint8'), (64, 64), [0, 1, 2, 3])
+        >>> renderer.close()
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        height: int,
+        width: int,
+        camera: str = "top",
+        geom_labels: np.ndarray | None = None,
+    ) -> None:
+        self._model = model
+        self.height, self.width = int(height), int(width)
+        if self.width > model.vis.global_.offwidth or self.height > model.vis.global_.offheight:
+            raise ValueError(
+                f"Image size {self.height}x{self.width} exceeds the model's offscreen buffer "
+                f"{model.vis.global_.offheight}x{model.vis.global_.offwidth}; build the model "
+                "with a larger offscreen_size."
+            )
+        self._gl = gl_context_class()(self.width, self.height)
+        self._gl.make_current()
+        self._con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._con)
+        self._scene = mujoco.MjvScene(model, maxgeom=10_000)
+        self._option = mujoco.MjvOption()
+        self._camera = mujoco.MjvCamera()
+        self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._camera.fixedcamid = model.camera(camera).id
+        self._rect = mujoco.MjrRect(0, 0, self.width, self.height)
+        self._buf = np.empty((self.height, self.width, 3), dtype=np.uint8)
+        if geom_labels is None:
+            geom_labels = np.arange(model.ngeom, dtype=np.int64) + 1
+        self._geom_labels = np.asarray(geom_labels, dtype=np.int64)
+
+    def render(
+        self, data: mujoco.MjData, *, rgb: bool = True, segmentation: bool = False
+    ) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Render ``data`` from the camera.
+
+        Returns:
+            ``(rgb [H, W, 3] uint8 or None, labels [H, W] int64 or None)``.
+        """
+        if self._con is None:
+            raise RuntimeError("SceneRenderer.render() called after close().")
+        self._gl.make_current()
+        scn = self._scene
+        mujoco.mjv_updateScene(
+            self._model,
+            data,
+            self._option,
+            None,
+            self._camera,
+            mujoco.mjtCatBit.mjCAT_ALL,
+            scn,
+        )
+        image = labels = None
+        if rgb:
+            mujoco.mjr_render(self._rect, scn, self._con)
+            mujoco.mjr_readPixels(self._buf, None, self._rect, self._con)
+            image = np.flipud(self._buf).copy()
+        if segmentation:
+            scn.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = 1
+            scn.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = 1
+            try:
+                mujoco.mjr_render(self._rect, scn, self._con)
+                mujoco.mjr_readPixels(self._buf, None, self._rect, self._con)
+            finally:
+                scn.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = 0
+                scn.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = 0
+            # segment id + 1 is encoded in the colour; 0 is the background
+            buf = self._buf.astype(np.int64)
+            segid = np.flipud(buf[..., 0] + (buf[..., 1] << 8) + (buf[..., 2] << 16))
+            lut = np.zeros(scn.ngeom + 2, dtype=np.int64)
+            geom_type = int(mujoco.mjtObj.mjOBJ_GEOM)
+            for g in scn.geoms[: scn.ngeom]:
+                if g.objtype == geom_type and 0 <= g.segid < scn.ngeom + 1:
+                    lut[g.segid + 1] = self._geom_labels[g.objid]
+            labels = lut[np.clip(segid, 0, scn.ngeom + 1)]
+        return image, labels
+
+    def close(self) -> None:
+        """Free the GL resources (idempotent)."""
+        if self._con is not None:
+            self._con.free()
+            self._con = None
+        if self._gl is not None:
+            self._gl.free()
+            self._gl = None

@@ -1,0 +1,534 @@
+"""MultiObjectRearrange: the SMORL multi-object push / rearrange task on the MuJoCo Fetch arm.
+
+A Fetch robot (gymnasium-robotics assets) pushes 1 to 4 distinctly coloured pucks on a table to
+their goal positions. It is the MuJoCo counterpart of the Sawyer tasks of SMORL
+(Zadaianchuk, Seitzer & Martius, "Self-supervised Visual Reinforcement Learning with
+Object-centric Representations", ICLR 2021, https://arxiv.org/abs/2011.14381): ``mode="push"``
+has fixed start positions, ``mode="rearrange"`` random ones; goals are always random. The goal
+is given as per-object positions (``"desired_goal"``) and, for image-based agents, as a goal
+image (``"goal_pixels"``: the scene with every puck at its goal).
+
+The env is a native :class:`torchrl.envs.EnvBase` (unbatched; batch with ``SerialEnv`` /
+``ParallelEnv``). Keys (all configurable):
+
+=========================  ==================  ==============================================
+key                        shape, dtype        content
+=========================  ==================  ==============================================
+``"observation"``          [10 + 6N] float32   see :func:`observation_slices`
+``("objects","position")`` [N, 2] float32      puck xy (the ``"objects"`` sub-td has shape [N])
+``"achieved_goal"``        [N, 2] float32      puck xy
+``"desired_goal"``         [N, 2] float32      goal xy of each puck
+``"object_distance"``      [N] float32         xy distance of each puck to its goal
+``"is_success"``           [1] bool            every puck within ``distance_threshold``
+``"step_count"``           [1] int64           steps since reset (StepCounter convention)
+``"pixels"``               [H, W, 3] uint8     top-down RGB (``from_pixels=True``)
+``"segmentation"``         [H, W] int64        0 background, k+1 puck k, N+1 robot
+``"goal_pixels"``          [H, W, 3] uint8     RGB with the pucks at their goals (constant)
+``"goal_segmentation"``    [H, W] int64        ids of ``goal_pixels`` (segmentation + goal)
+``"control"``              [N] bool            per puck: could the action at t change its
+                                               next xy? (``control_labels=True``)
+``"contact"``              [N] bool            per puck: touching the robot
+                                               (``control_labels=True``)
+``("next","reward")``      [1] float32         ``-sum_k distance_k`` (see ``reward_type``)
+=========================  ==================  ==============================================
+
+Done flags: ``terminated`` only with ``terminate_on_success=True``; ``truncated`` after
+``max_episode_steps`` steps (default ``(2 (N + 1) - 1) * H`` with H = 20 for rearrange and 15
+for push, the SMORL evaluation horizon).
+
+Examples:
+    >>> from torchrl_oc.envs.multi_object_rearrange import make_multi_object_rearrange_env
+    >>> env = make_multi_object_rearrange_env(n_objects=2)
+    >>> td = env.rollout(3)
+    >>> td["next", "reward"].shape, td["desired_goal"].shape, td["objects", "position"].shape
+    (torch.Size([3, 1]), torch.Size([3, 2, 2]), torch.Size([3, 2, 2]))
+    >>> env.close()
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import Literal
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from torchrl_oc.envs._rearrange_scene import (
+    HAND_START_XY,
+    MAX_OBJECTS,
+    PUCK_RADIUS,
+    PUSH_STARTS,
+    TABLE_CENTER,
+    RearrangeSim,
+    SceneRenderer,
+    observation_slices,
+)
+from torchrl_oc.envs._rendering import check_gl_backend
+
+__all__ = [
+    "MultiObjectRearrangeEnv",
+    "make_multi_object_rearrange_env",
+    "observation_slices",
+]
+
+_MODES = ("rearrange", "push")
+_ACTION_MODES = ("xy", "full")
+_REWARD_TYPES = ("sum", "mean", "sparse")
+_CAMERAS = ("top", "top_perspective")
+
+
+def _as_key(key: NestedKey) -> NestedKey:
+    if isinstance(key, tuple) and len(key) == 1:
+        return key[0]
+    return key
+
+
+class MultiObjectRearrangeEnv(EnvBase):
+    """Push 1 to 4 pucks to goal positions with the Fetch arm (SMORL's multi-object tasks).
+
+    Reference: Zadaianchuk, Seitzer & Martius, "Self-supervised Visual Reinforcement Learning
+    with Object-centric Representations", ICLR 2021, https://arxiv.org/abs/2011.14381
+    (Push and Rearrange with 1-4 objects, 2-d position-delta actions, 64x64 images).
+
+    The arm is driven like gymnasium-robotics Fetch (mocap weld, 20 substeps of 0.002 s).
+    Each reset restores the arm to its start pose (gripper at xy (1.10, 0.75), the robot's edge
+    of the table, where the arm hides little of the table from the top camera) and samples
+    goals uniformly in the object area, rejection-sampled so that no two pucks overlap;
+    ``mode="rearrange"`` samples the starts the same way (also clear of the gripper),
+    ``mode="push"`` uses fixed starts. The object area is ``TABLE_CENTER +- object_range``
+    (x 1.15-1.45, y 0.5-1.0 by default; the table spans x 1.05-1.55, y 0.4-1.1). The gripper
+    target is clipped to x 1.10-1.50, y 0.45-1.05 and invisible rims along the table edges
+    keep the pucks on the table.
+
+    Args:
+        n_objects: number of pucks, 1 to 4 (red, green, blue, yellow in object order).
+
+    Keyword Args:
+        mode: ``"rearrange"`` (random starts) or ``"push"`` (fixed starts).
+        action_mode: ``"xy"``: 2-d action in [-1, 1] moving the gripper by
+            ``action * action_scale`` in the table plane; the gripper is held at puck height
+            and its fingers closed (as in SMORL). ``"full"``: the 4-d Fetch action (dx, dy, dz,
+            finger opening), fingers actuated. The gripper target is kept above the table.
+        from_pixels: write ``pixels_key``, a top-down RGB image.
+        segmentation: write ``segmentation_key``, per-pixel entity ids (0 background, k + 1
+            for puck k, ``n_objects + 1`` for the robot) from MuJoCo segmentation rendering.
+        goal_pixels: write ``goal_pixels_key``, the scene rendered once per reset with every
+            puck at its goal (constant during the episode). Defaults to ``from_pixels``.
+            With ``segmentation`` also writes ``goal_segmentation_key``.
+        image_size: ``int`` or ``(height, width)`` of the images. Default 64.
+        camera: ``"top"`` (orthographic, the whole table) or ``"top_perspective"``.
+        goal_hide_arm: render the goal image with the robot moved out of view (default) or
+            where it is at the start.
+        max_episode_steps: truncation horizon; ``None`` gives ``(2 (n_objects + 1) - 1) * H``
+            with H = 20 (rearrange) or 15 (push).
+        reward_type: ``"sum"`` (default): ``-sum_k d_k`` of the xy object-goal distances
+            after the step; ``"mean"``: ``-mean_k d_k``; ``"sparse"``: ``-1`` unless every
+            puck is within ``distance_threshold``, then ``0``.
+        distance_threshold: success radius per puck in metres (0.05).
+        terminate_on_success: set ``terminated`` when all pucks are at their goals.
+        object_range: half extents (x, y) in metres of the area where starts and goals are
+            sampled, centred on the table. Default ``(0.15, 0.25)``.
+        action_scale: metres of gripper motion per unit action (Fetch: 0.05).
+        control_labels: write ground-truth per-object control labels ``control_key`` ([N]
+            bool) and gripper-puck contacts ``contact_key`` ([N] bool), by counterfactual
+            simulation like :class:`torchrl_oc.envs.control_labels.CounterfactualControlWrapper`
+            does for Fetch: before each step the full ``MjData`` is copied, stepped with each
+            corner of the action box (4 in ``"xy"`` mode, 16 in ``"full"``) and restored, then
+            the real step is taken; puck k is controlled when its next xy differs by more than
+            ``control_tol`` between these outcomes. ``False`` at reset.
+        control_tol: metres, see ``control_labels``.
+        control_gate_distance: skip the counterfactual steps (labels ``False``) when the grip
+            site is farther than this (metres) from every puck; ``None`` always simulates.
+        observation_key, achieved_goal_key, desired_goal_key, objects_position_key,
+        object_distance_key, is_success_key, step_count_key, pixels_key, segmentation_key,
+        goal_pixels_key, goal_segmentation_key, control_key, contact_key: output keys
+            (defaults in the module table).
+        device: device of the output tensors.
+
+    Returns (per step, under ``"next"``): the keys of the module docstring, ``"reward"`` and
+    ``"done"`` / ``"terminated"`` / ``"truncated"``.
+
+    Examples:
+        >>> env = MultiObjectRearrangeEnv(3, mode="push")
+        >>> _ = env.set_seed(0)
+        >>> td = env.reset()
+        >>> td["observation"].shape, td["object_distance"].shape, env.max_episode_steps
+        (torch.Size([28]), torch.Size([3]), 105)
+        >>> td = env.rand_step(td)
+        >>> bool(td["next", "reward"] <= 0)
+        True
+        >>> env.close()
+    """
+
+    def __init__(
+        self,
+        n_objects: int = 2,
+        *,
+        mode: Literal["rearrange", "push"] = "rearrange",
+        action_mode: Literal["xy", "full"] = "xy",
+        from_pixels: bool = False,
+        segmentation: bool = False,
+        goal_pixels: bool | None = None,
+        image_size: int | tuple[int, int] = 64,
+        camera: Literal["top", "top_perspective"] = "top",
+        goal_hide_arm: bool = True,
+        max_episode_steps: int | None = None,
+        reward_type: Literal["sum", "mean", "sparse"] = "sum",
+        distance_threshold: float = 0.05,
+        terminate_on_success: bool = False,
+        object_range: tuple[float, float] = (0.15, 0.25),
+        action_scale: float = 0.05,
+        control_labels: bool = False,
+        control_tol: float = 1e-6,
+        control_gate_distance: float | None = 0.2,
+        observation_key: NestedKey = "observation",
+        achieved_goal_key: NestedKey = "achieved_goal",
+        desired_goal_key: NestedKey = "desired_goal",
+        objects_position_key: NestedKey = ("objects", "position"),
+        object_distance_key: NestedKey = "object_distance",
+        is_success_key: NestedKey = "is_success",
+        step_count_key: NestedKey = "step_count",
+        pixels_key: NestedKey = "pixels",
+        segmentation_key: NestedKey = "segmentation",
+        goal_pixels_key: NestedKey = "goal_pixels",
+        goal_segmentation_key: NestedKey = "goal_segmentation",
+        control_key: NestedKey = "control",
+        contact_key: NestedKey = "contact",
+        device: torch.device | str = "cpu",
+    ) -> None:
+        if isinstance(n_objects, bool) or not isinstance(n_objects, (int, np.integer)):
+            raise TypeError(f"n_objects must be an int in 1..{MAX_OBJECTS}, got {n_objects!r}.")
+        if not 1 <= n_objects <= MAX_OBJECTS:
+            raise ValueError(
+                f"n_objects must be in 1..{MAX_OBJECTS} (one colour per puck), got {n_objects}."
+            )
+        for name, value, valid in (
+            ("mode", mode, _MODES),
+            ("action_mode", action_mode, _ACTION_MODES),
+            ("reward_type", reward_type, _REWARD_TYPES),
+            ("camera", camera, _CAMERAS),
+        ):
+            if value not in valid:
+                raise ValueError(f"Unknown {name}={value!r}; choose one of {valid}.")
+        if isinstance(image_size, int):
+            image_size = (image_size, image_size)
+        image_size = tuple(int(s) for s in image_size)
+        if len(image_size) != 2 or min(image_size) < 1:
+            raise ValueError(
+                f"image_size must be an int or (height, width) >= 1, got {image_size}."
+            )
+        if max_episode_steps is not None and max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be >= 1 or None, got {max_episode_steps}.")
+        object_range = np.asarray(object_range, dtype=np.float64)
+        if object_range.shape != (2,) or (object_range < 0).any():
+            raise ValueError(f"object_range must be two non-negative floats, got {object_range}.")
+        if control_tol < 0:
+            raise ValueError(f"control_tol must be >= 0 (metres), got {control_tol}.")
+        if control_gate_distance is not None and control_gate_distance <= 0:
+            raise ValueError(
+                f"control_gate_distance must be > 0 metres or None, got {control_gate_distance}."
+            )
+        if goal_pixels is None:
+            goal_pixels = from_pixels
+        self._render_any = from_pixels or segmentation or goal_pixels
+        if self._render_any:
+            check_gl_backend()
+
+        super().__init__(device=device, batch_size=())
+        self.n_objects = int(n_objects)
+        self.mode = mode
+        self.action_mode = action_mode
+        self.from_pixels = bool(from_pixels)
+        self.segmentation = bool(segmentation)
+        self.goal_pixels = bool(goal_pixels)
+        self.image_size = image_size
+        self.camera = camera
+        self.goal_hide_arm = goal_hide_arm
+        horizon = 20 if mode == "rearrange" else 15
+        self.max_episode_steps = (
+            int(max_episode_steps)
+            if max_episode_steps is not None
+            else (2 * (self.n_objects + 1) - 1) * horizon
+        )
+        self.reward_type = reward_type
+        self.distance_threshold = float(distance_threshold)
+        self.terminate_on_success = terminate_on_success
+        self.object_range = object_range
+        keys = {
+            "observation": observation_key,
+            "achieved_goal": achieved_goal_key,
+            "desired_goal": desired_goal_key,
+            "objects_position": objects_position_key,
+            "object_distance": object_distance_key,
+            "is_success": is_success_key,
+            "step_count": step_count_key,
+            "pixels": pixels_key,
+            "segmentation": segmentation_key,
+            "goal_pixels": goal_pixels_key,
+            "goal_segmentation": goal_segmentation_key,
+            "control": control_key,
+            "contact": contact_key,
+        }
+        self._keys = {k: _as_key(v) for k, v in keys.items()}
+
+        self.sim = RearrangeSim(
+            self.n_objects,
+            action_mode=action_mode,
+            action_scale=action_scale,
+            offscreen_size=max(image_size),
+        )
+        self.control_labels = bool(control_labels)
+        self.control_tol = float(control_tol)
+        self.control_gate_distance = control_gate_distance
+        corners = np.array(list(itertools.product((-1.0, 1.0), repeat=self.sim.action_dim)))
+        #: the counterfactual actions of ``control_labels`` (corners of the action box)
+        self.counterfactual_actions = corners
+        self._renderer: SceneRenderer | None = None
+        self._rng = np.random.default_rng()
+        self._steps = 0
+        self._goal = np.zeros((self.n_objects, 2))
+        self._goal_images: dict[str, torch.Tensor] = {}
+        self._make_specs()
+
+    # -- specs ----------------------------------------------------------------------------
+    def _make_specs(self) -> None:
+        n, (h, w) = self.n_objects, self.image_size
+        k = self._keys
+        obs = Composite(shape=())
+        obs[k["observation"]] = Unbounded((self.sim.observation_dim,), dtype=torch.float32)
+        obs[k["achieved_goal"]] = Unbounded((n, 2), dtype=torch.float32)
+        obs[k["desired_goal"]] = Unbounded((n, 2), dtype=torch.float32)
+        pos_key = k["objects_position"]
+        position = Unbounded((n, 2), dtype=torch.float32)
+        if isinstance(pos_key, tuple):
+            # the parent of the positions is a per-object sub-tensordict of shape [N]
+            obs[pos_key[:-1]] = Composite({pos_key[-1]: position}, shape=(n,))
+        else:
+            obs[pos_key] = position
+        obs[k["object_distance"]] = Unbounded((n,), dtype=torch.float32)
+        obs[k["is_success"]] = Categorical(2, shape=(1,), dtype=torch.bool)
+        obs[k["step_count"]] = Bounded(
+            0, torch.iinfo(torch.int64).max, shape=(1,), dtype=torch.int64
+        )
+        if self.control_labels:
+            obs[k["control"]] = Categorical(2, shape=(n,), dtype=torch.bool)
+            obs[k["contact"]] = Categorical(2, shape=(n,), dtype=torch.bool)
+        image = Bounded(0, 255, shape=(h, w, 3), dtype=torch.uint8)
+        labels = Bounded(0, n + 1, shape=(h, w), dtype=torch.int64)
+        if self.from_pixels:
+            obs[k["pixels"]] = image.clone()
+        if self.segmentation:
+            obs[k["segmentation"]] = labels.clone()
+        if self.goal_pixels:
+            obs[k["goal_pixels"]] = image.clone()
+            if self.segmentation:
+                obs[k["goal_segmentation"]] = labels.clone()
+        self.observation_spec = obs.to(self.device)
+        self.action_spec = Bounded(
+            -1.0, 1.0, shape=(self.sim.action_dim,), dtype=torch.float32, device=self.device
+        )
+        self.reward_spec = Unbounded((1,), dtype=torch.float32, device=self.device)
+        self.done_spec = Composite(
+            done=Categorical(2, shape=(1,), dtype=torch.bool),
+            terminated=Categorical(2, shape=(1,), dtype=torch.bool),
+            truncated=Categorical(2, shape=(1,), dtype=torch.bool),
+            device=self.device,
+        )
+
+    # -- sampling -------------------------------------------------------------------------
+    def _sample_xy(self, avoid: np.ndarray | None = None) -> np.ndarray:
+        """N non-overlapping xy in the object area, each at least 0.08 m from ``avoid``."""
+        min_sep = 2 * PUCK_RADIUS + 0.02
+        for _ in range(1000):
+            xy = (
+                TABLE_CENTER + self._rng.uniform(-1.0, 1.0, (self.n_objects, 2)) * self.object_range
+            )
+            dist = np.linalg.norm(xy[:, None] - xy[None], axis=-1)
+            ok = (dist + np.eye(self.n_objects) * 1e3 >= min_sep).all()
+            if avoid is not None:
+                ok = ok and (np.linalg.norm(xy - avoid, axis=-1) >= 0.08).all()
+            if ok:
+                return xy
+        raise RuntimeError(
+            f"Could not place {self.n_objects} non-overlapping pucks in object_range="
+            f"{self.object_range.tolist()}; enlarge object_range."
+        )
+
+    # -- rendering ------------------------------------------------------------------------
+    def _get_renderer(self) -> SceneRenderer:
+        if self._renderer is None:
+            h, w = self.image_size
+            try:
+                self._renderer = SceneRenderer(
+                    self.sim.model, h, w, camera=self.camera, geom_labels=self.sim.geom_labels
+                )
+            except Exception as err:  # GL libraries raise many different error types
+                raise RuntimeError(
+                    f"Cannot create the MuJoCo offscreen renderer ({err!r}). Rendering needs a "
+                    "headless GL backend: set MUJOCO_GL=egl (apt-get install -y libegl1 libgl1) "
+                    "or MUJOCO_GL=osmesa (apt-get install -y libosmesa6) before importing mujoco."
+                ) from err
+        return self._renderer
+
+    def _render(self, out: dict, *, rgb_key: str, seg_key: str, rgb: bool, seg: bool) -> None:
+        image, labels = self._get_renderer().render(self.sim.data, rgb=rgb, segmentation=seg)
+        if rgb:
+            out[self._keys[rgb_key]] = torch.from_numpy(image).to(self.device)
+        if seg:
+            out[self._keys[seg_key]] = torch.from_numpy(labels).to(self.device)
+
+    def _render_goal(self) -> None:
+        self._goal_images = {}
+        if not self.goal_pixels:
+            return
+        state = self.sim.get_state()
+        try:
+            self.sim.set_object_xy(self._goal)
+            if self.goal_hide_arm:
+                self.sim.hide_arm()
+            self._render(
+                self._goal_images,
+                rgb_key="goal_pixels",
+                seg_key="goal_segmentation",
+                rgb=True,
+                seg=self.segmentation,
+            )
+        finally:
+            self.sim.set_state(state)
+
+    # -- EnvBase API ----------------------------------------------------------------------
+    def _observe(self) -> TensorDictBase:
+        k, dev = self._keys, self.device
+        sim = self.sim
+        xy = sim.object_xy()
+        dist = np.linalg.norm(xy - self._goal, axis=-1)
+        success = bool((dist < self.distance_threshold).all())
+        out = {
+            k["observation"]: torch.as_tensor(sim.observation(), dtype=torch.float32, device=dev),
+            k["achieved_goal"]: torch.as_tensor(xy, dtype=torch.float32, device=dev),
+            k["desired_goal"]: torch.as_tensor(self._goal, dtype=torch.float32, device=dev),
+            k["object_distance"]: torch.as_tensor(dist, dtype=torch.float32, device=dev),
+            k["is_success"]: torch.tensor([success], device=dev),
+            k["step_count"]: torch.tensor([self._steps], dtype=torch.int64, device=dev),
+        }
+        if self.from_pixels or self.segmentation:
+            self._render(
+                out,
+                rgb_key="pixels",
+                seg_key="segmentation",
+                rgb=self.from_pixels,
+                seg=self.segmentation,
+            )
+        for key, value in self._goal_images.items():
+            out[key] = value.clone()
+        td = TensorDict(batch_size=(), device=dev)
+        for key, value in out.items():
+            td.set(key, value)
+        pos_key = k["objects_position"]
+        if isinstance(pos_key, tuple):
+            td.set(
+                pos_key[:-1],
+                TensorDict(
+                    {pos_key[-1]: torch.as_tensor(xy, dtype=torch.float32, device=dev)},
+                    batch_size=(self.n_objects,),
+                    device=dev,
+                ),
+            )
+        else:
+            td.set(pos_key, torch.as_tensor(xy, dtype=torch.float32, device=dev))
+        self._last_distance, self._last_success = dist, success
+        return td
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        if self.mode == "rearrange":
+            start = self._sample_xy(avoid=HAND_START_XY)
+        else:
+            start = PUSH_STARTS[: self.n_objects]
+        self._goal = self._sample_xy()
+        self.sim.reset(start)
+        self._steps = 0
+        self._render_goal()
+        td = self._observe()
+        false = torch.zeros(1, dtype=torch.bool, device=self.device)
+        if self.control_labels:
+            no = torch.zeros(self.n_objects, dtype=torch.bool, device=self.device)
+            td.set(self._keys["control"], no)
+            td.set(self._keys["contact"], no.clone())
+        td.set("done", false.clone())
+        td.set("terminated", false.clone())
+        td.set("truncated", false.clone())
+        return td
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get(self.action_key).detach().cpu().numpy()
+        if action.shape != (self.sim.action_dim,):
+            raise ValueError(
+                f"Expected an action of shape ({self.sim.action_dim},) for "
+                f"action_mode={self.action_mode!r}, got {tuple(action.shape)}."
+            )
+        if self.control_labels:
+            gate = self.control_gate_distance
+            if gate is None or self.sim.gripper_object_distance().min() <= gate:
+                spread = self.sim.counterfactual_spread(self.counterfactual_actions, action)
+            else:
+                self.sim.step(action)
+                spread = np.zeros(self.n_objects)
+        else:
+            self.sim.step(action)
+        self._steps += 1
+        td = self._observe()
+        if self.control_labels:
+            dev = self.device
+            td.set(self._keys["control"], torch.as_tensor(spread > self.control_tol, device=dev))
+            contact = self.sim.gripper_object_contacts()
+            td.set(self._keys["contact"], torch.as_tensor(contact, device=dev))
+        dist, success = self._last_distance, self._last_success
+        if self.reward_type == "sum":
+            reward = -float(dist.sum())
+        elif self.reward_type == "mean":
+            reward = -float(dist.mean())
+        else:
+            reward = 0.0 if success else -1.0
+        terminated = success and self.terminate_on_success
+        truncated = self._steps >= self.max_episode_steps
+        dev = self.device
+        td.set("reward", torch.tensor([reward], dtype=torch.float32, device=dev))
+        td.set("terminated", torch.tensor([terminated], device=dev))
+        td.set("truncated", torch.tensor([truncated], device=dev))
+        td.set("done", torch.tensor([terminated or truncated], device=dev))
+        return td
+
+    def _set_seed(self, seed: int | None) -> None:
+        self._rng = np.random.default_rng(seed)
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        """Free the renderer's GL context, then close the env."""
+        renderer = self.__dict__.get("_renderer")
+        if renderer is not None:
+            renderer.close()
+            self._renderer = None
+        super().close(raise_if_closed=raise_if_closed)
+
+
+def make_multi_object_rearrange_env(n_objects: int = 2, **kwargs) -> MultiObjectRearrangeEnv:
+    """Build a ready :class:`MultiObjectRearrangeEnv` (float32, step count, truncation built in).
+
+    Args:
+        n_objects: number of pucks, 1 to 4.
+        **kwargs: keyword arguments of :class:`MultiObjectRearrangeEnv`.
+
+    Returns:
+        the environment.
+
+    Examples:
+        >>> env = make_multi_object_rearrange_env(n_objects=1, max_episode_steps=2)
+        >>> td = env.rollout(5, break_when_any_done=True)
+        >>> td.shape, td["next", "truncated"][-1].item(), td["next", "step_count"][-1].item()
+        (torch.Size([2]), True, 2)
+        >>> env.close()
+    """
+    return MultiObjectRearrangeEnv(n_objects, **kwargs)
