@@ -32,7 +32,7 @@ import gymnasium_robotics
 import mujoco
 import numpy as np
 import torch
-from torchrl.data import Categorical, Composite
+from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase, GymWrapper, StepCounter, TransformedEnv
 from torchrl.envs.libs.gym import default_info_dict_reader
 
@@ -150,7 +150,9 @@ def wrap_fetch_gym_env(
         pixels_only: return only pixels (drops the state keys).
         control_labels: wrap in
             :class:`~torchrl_oc.envs.control_labels.CounterfactualControlWrapper` and write
-            ``("next", "control")`` and ``("next", "contact")`` (``[1]`` bool).
+            ``("next", "control")``, ``("next", "contact")`` (``[1]`` bool) and
+            ``("next", "control_spread")`` (``[1]`` float: metres between the farthest
+            counterfactual next object positions).
         control_kwargs: keyword arguments of that wrapper.
         device: device of the TorchRL env; ``None`` (default) keeps the CPU tensors numpy
             gives and skips a per-step device move (a third of the wrapper's overhead).
@@ -158,19 +160,23 @@ def wrap_fetch_gym_env(
     Returns:
         a :class:`~torchrl.envs.TransformedEnv` (float32 observations, ``StepCounter``).
     """
-    info_keys = ["is_success"]
+    info_specs = {"is_success": _bool_spec()}
     if control_labels:
         from torchrl_oc.envs.control_labels import CounterfactualControlWrapper
 
         gym_env = CounterfactualControlWrapper(gym_env, **(control_kwargs or {}))
-        info_keys += ["control", "contact"]
+        info_specs.update(
+            control=_bool_spec(),
+            contact=_bool_spec(),
+            control_spread=Unbounded(shape=(1,), dtype=torch.float32),
+        )
     base = GymWrapper(
         Float32Observations(gym_env),
         from_pixels=from_pixels,
         pixels_only=pixels_only,
         device=device,
     )
-    spec = Composite({key: _bool_spec() for key in info_keys}, shape=())
+    spec = Composite(info_specs, shape=())
     base.set_info_dict_reader(TypedInfoDictReader(spec))
     return TransformedEnv(base, StepCounter())
 

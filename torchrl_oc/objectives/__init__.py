@@ -1,1 +1,5 @@
 """torchrl_oc.objectives."""
+
+from torchrl_oc.objectives.transition import TransitionModelLoss
+
+__all__ = ["TransitionModelLoss"]
