@@ -23,8 +23,8 @@ test: setup
 	$(VENV)/bin/pytest -q
 
 lint: setup
-	$(VENV)/bin/ruff check torchrl_oc tests examples benchmarks
-	$(VENV)/bin/ruff format --check torchrl_oc tests examples benchmarks
+	$(VENV)/bin/ruff check torchrl_oc tests examples benchmarks scripts
+	$(VENV)/bin/ruff format --check torchrl_oc tests examples benchmarks scripts
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

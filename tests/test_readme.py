@@ -1,6 +1,8 @@
 """The README's composition snippet runs as written."""
 
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 README = Path(__file__).parents[1] / "README.md"
@@ -12,3 +14,10 @@ def test_readme_python_snippets_run():
     for block in blocks:
         namespace: dict = {}
         exec(compile(block, str(README), "exec"), namespace)  # noqa: S102
+
+
+def test_readme_measured_section_matches_result_files():
+    """The README's figures are generated from benchmarks/results/, never typed by hand."""
+    script = README.parent / "scripts" / "readme_results.py"
+    done = subprocess.run([sys.executable, str(script), "--check"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr

@@ -1,0 +1,121 @@
+"""Write the README's "Measured" section from the committed files under benchmarks/results/.
+
+Every figure in the README comes from this script, never from a hand-typed number::
+
+    python scripts/readme_results.py          # rewrite the section in README.md
+    python scripts/readme_results.py --check  # exit 1 if README.md is out of date
+
+A result file that does not exist yet is listed as "not measured yet".
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+README = ROOT / "README.md"
+START, END = "<!-- results:start -->", "<!-- results:end -->"
+
+
+def _load(name: str) -> dict | None:
+    path = RESULTS / name
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def _missing(name: str) -> list[str]:
+    return [f"_`benchmarks/results/{name}`: not measured yet._", ""]
+
+
+def influence_detection() -> list[str]:
+    data = _load("influence_detection.json")
+    if data is None:
+        return _missing("influence_detection.json")
+    lines = [
+        "**Influence detection** (held-out transitions; paper values in parentheses), "
+        f"`{data['command']}`:",
+        "",
+        "| env | score | ROC-AUC | AP | best F1 |",
+        "|---|---|---|---|---|",
+    ]
+    for env, result in data["envs"].items():
+        paper = result.get("paper_table1_auc_ap_f1", {})
+        for score, m in result["metrics"].items():
+            ref = paper.get(score)
+            cells = [f"{m[k]:.3f}" for k in ("auc", "ap", "f1")]
+            if ref:
+                cells = [f"{c} ({r:.2f})" for c, r in zip(cells, ref)]
+            lines.append(f"| {env} | {score} | " + " | ".join(cells) + " |")
+    return [*lines, ""]
+
+
+def scoring_speed() -> list[str]:
+    data = _load("cai_scoring_speed.json")
+    if data is None:
+        return _missing("cai_scoring_speed.json")
+    best, err = data["best"], data["bf16_vs_fp32"]
+    memory = {row["dtype"]: row["peak_increase_mib"] for row in data["memory_100k_states"]}
+    return [
+        f"**CAI scoring speed** (K=32, 4x256 tanh model, 2 CPU cores), `{data['command']}`: "
+        f"fp32 {best['fp32']['best_states_per_s']:,.0f} states/s, "
+        f"bf16 {best['bf16']['best_states_per_s']:,.0f} states/s "
+        f"(goal {data['goal_states_per_s']:,}); bf16 vs fp32 score error max "
+        f"{err['max_abs_error']:.4f}, mean {err['mean_abs_error']:.5f} nats; peak memory for 100k "
+        f"states +{memory.get('fp32', float('nan')):.0f} MiB (fp32), "
+        f"+{memory.get('bf16', float('nan')):.0f} MiB (bf16).",
+        "",
+    ]
+
+
+def env_throughput() -> list[str]:
+    data = _load("env_throughput.json")
+    if data is None:
+        return _missing("env_throughput.json")
+    lines = [
+        f"**Env throughput** (one process, random actions), `{data['command']}`:",
+        "",
+        "| env | obs | TorchRL steps/s | raw gymnasium steps/s | ratio |",
+        "|---|---|---|---|---|",
+    ]
+    for row in data["results"]:
+        obs = f"pixels {data['image_size']}px" if row["pixels"] else "state"
+        if "batch_size" in row:
+            obs += f", batch {row['batch_size']}"
+        gym = f"{row['gym_steps_per_s']:,.0f}" if "gym_steps_per_s" in row else "-"
+        ratio = f"{row['ratio']:.2f}" if "ratio" in row else "-"
+        lines.append(
+            f"| {row['env']} | {obs} | {row['torchrl_steps_per_s']:,.0f} | {gym} | {ratio} |"
+        )
+    return [*lines, ""]
+
+
+def render() -> str:
+    lines = [START, ""]
+    for section in (influence_detection, scoring_speed, env_throughput):
+        lines += section()
+    lines.append(END)
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true", help="fail if README.md is stale")
+    args = parser.parse_args()
+    text = README.read_text()
+    if START not in text or END not in text:
+        sys.exit(f"README.md lacks the {START} ... {END} markers")
+    head, rest = text.split(START, 1)
+    _, tail = rest.split(END, 1)
+    new = head + render() + tail
+    if args.check:
+        if new != text:
+            sys.exit("README.md's Measured section is stale: run python scripts/readme_results.py")
+        return
+    README.write_text(new)
+
+
+if __name__ == "__main__":
+    main()
