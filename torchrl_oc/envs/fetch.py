@@ -27,6 +27,9 @@ Examples:
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
+
 import gymnasium as gym
 import gymnasium_robotics
 import mujoco
@@ -216,6 +219,40 @@ def make_fetch_env(
     """
     if name not in FETCH_TASKS:
         raise ValueError(f"Unknown Fetch task {name!r}; valid ones: {', '.join(FETCH_TASKS)}.")
+    return build_fetch_env(
+        functools.partial(gym.make, FETCH_TASKS[name]),
+        from_pixels=from_pixels,
+        pixels_only=pixels_only,
+        image_size=image_size,
+        camera=camera,
+        control_labels=control_labels,
+        control_kwargs=control_kwargs,
+        max_episode_steps=max_episode_steps,
+        device=device,
+        **gym_kwargs,
+    )
+
+
+def build_fetch_env(
+    gym_factory: Callable[..., gym.Env],
+    *,
+    from_pixels: bool,
+    pixels_only: bool,
+    image_size: int,
+    camera: str,
+    control_labels: bool,
+    control_kwargs: dict | None,
+    max_episode_steps: int,
+    device: torch.device | str | None,
+    **gym_kwargs,
+) -> EnvBase:
+    """Check the options, build the time-limited gym env and wrap it (see :func:`make_fetch_env`).
+
+    Args:
+        gym_factory: called as ``gym_factory(max_episode_steps=..., **gym_kwargs)`` (plus the
+            render options when ``from_pixels``); returns a time-limited Fetch-style gym env.
+        the others: as in :func:`make_fetch_env`.
+    """
     if image_size < 1:
         raise ValueError(f"image_size must be a positive number of pixels, got {image_size}.")
     if max_episode_steps < 1:
@@ -227,7 +264,7 @@ def make_fetch_env(
     if from_pixels:
         check_gl_backend()
         gym_kwargs.update(render_mode="rgb_array", width=image_size, height=image_size)
-    gym_env = gym.make(FETCH_TASKS[name], max_episode_steps=max_episode_steps, **gym_kwargs)
+    gym_env = gym_factory(max_episode_steps=max_episode_steps, **gym_kwargs)
     try:
         if from_pixels:
             set_fetch_camera(gym_env, camera)

@@ -63,8 +63,7 @@ from gymnasium.utils.ezpickle import EzPickle
 from gymnasium_robotics.envs.fetch import MujocoFetchEnv
 from torchrl.envs import EnvBase
 
-from torchrl_oc.envs._rendering import check_gl_backend
-from torchrl_oc.envs.fetch import FETCH_ENTITY_SLICES, set_fetch_camera, wrap_fetch_gym_env
+from torchrl_oc.envs.fetch import FETCH_ENTITY_SLICES, build_fetch_env
 
 #: Which observation dims belong to which entity: Fetch's 25 plus the table's 4.
 FETCH_ROT_TABLE_ENTITY_SLICES: dict[str, slice] = {
@@ -391,26 +390,22 @@ def make_fetch_rot_table_env(
         torch.Size([29])
         >>> env.close()
     """
-    if image_size < 1:
-        raise ValueError(f"image_size must be a positive number of pixels, got {image_size}.")
-    if max_episode_steps < 1:
-        raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}.")
-    if pixels_only and not from_pixels:
-        raise ValueError("pixels_only=True needs from_pixels=True.")
-    if from_pixels:
-        check_gl_backend()
-        gym_kwargs.update(render_mode="rgb_array", width=image_size, height=image_size)
-    gym_env = gym.wrappers.TimeLimit(FetchRotTableEnv(**gym_kwargs), max_episode_steps)
-    if from_pixels:
-        set_fetch_camera(gym_env, camera)
-    return wrap_fetch_gym_env(
-        gym_env,
+    return build_fetch_env(
+        _time_limited_rot_table,
         from_pixels=from_pixels,
         pixels_only=pixels_only,
+        image_size=image_size,
+        camera=camera,
         control_labels=control_labels,
         control_kwargs=control_kwargs,
+        max_episode_steps=max_episode_steps,
         device=device,
+        **gym_kwargs,
     )
+
+
+def _time_limited_rot_table(*, max_episode_steps: int, **kwargs) -> gym.Env:
+    return gym.wrappers.TimeLimit(FetchRotTableEnv(**kwargs), max_episode_steps)
 
 
 __all__ = ["FETCH_ROT_TABLE_ENTITY_SLICES", "FetchRotTableEnv", "make_fetch_rot_table_env"]
