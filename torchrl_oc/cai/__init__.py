@@ -8,9 +8,11 @@ from torchrl_oc.cai.kl import (
     variational_kl_to_mixture,
 )
 from torchrl_oc.cai.scorer import CAIScorer
+from torchrl_oc.cai.training import fit_transition_model
 
 __all__ = [
     "CAIScorer",
+    "fit_transition_model",
     "gaussian_entropy",
     "kl_to_mixture",
     "pairwise_gaussian_kl",
