@@ -352,6 +352,19 @@ def run_env(env_name: str, args) -> tuple[dict, dict]:
     t0 = time.perf_counter()
     test = scorer(test)
     timings["score_s"] = time.perf_counter() - t0
+    # the bf16 path, with the same candidate actions (same seed): does it detect as well?
+    scorer_bf16 = CAIScorer(
+        model,
+        action_spec,
+        num_samples=args.num_samples,
+        out_key="cai_score_bf16",
+        autocast_dtype=torch.bfloat16,
+        seed=args.seed,
+    )
+    t0 = time.perf_counter()
+    test = scorer_bf16(test)
+    timings["score_bf16_s"] = time.perf_counter() - t0
+    bf16_error = (test["cai_score_bf16"] - test["cai_score"]).abs()
     validation_metrics = None
     if val is not None:
         val = scorer(val)
@@ -365,10 +378,21 @@ def run_env(env_name: str, args) -> tuple[dict, dict]:
         # Fetch contacts are read after a step: contact at s_t or at s_{t+1}
         test["contact_any"] = test["contact"] | test["next", "contact"]
     metrics = evaluate_influence_detection(
-        test, {"cai": "cai_score", "entropy": "cai_entropy", "contacts": "contact_any"}
+        test,
+        {
+            "cai": "cai_score",
+            "cai_bf16": "cai_score_bf16",
+            "entropy": "cai_entropy",
+            "contacts": "contact_any",
+        },
     )
     result = {
         "env": env_name,
+        "bf16_vs_fp32_score_abs_error": {
+            "max": float(bf16_error.max()),
+            "mean": float(bf16_error.mean()),
+            "fp32_score_mean": float(test["cai_score"].mean()),
+        },
         "data": {
             **data_info,
             "steps_per_episode": int(data.shape[1]),

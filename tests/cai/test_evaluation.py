@@ -212,8 +212,10 @@ def test_benchmark_script_runs(tmp_path):
         ]
     )
     metrics = out["envs"]["Slide1D"]["metrics"]
-    assert set(metrics) == {"cai", "entropy", "contacts"}
+    assert set(metrics) == {"cai", "cai_bf16", "entropy", "contacts"}
     assert 0.0 <= metrics["cai"]["auc"] <= 1.0
+    # same candidate actions in bf16: scores close to fp32
+    assert out["envs"]["Slide1D"]["bf16_vs_fp32_score_abs_error"]["mean"] < 0.05
     saved = json.loads((tmp_path / "influence_detection.json").read_text())
     assert saved["envs"]["Slide1D"]["data"]["episodes"] == 20
     assert (tmp_path / "influence_detection.png").stat().st_size > 0

@@ -36,7 +36,7 @@ import mujoco
 import numpy as np
 import torch
 from torchrl.data import Categorical, Composite, Unbounded
-from torchrl.envs import EnvBase, GymWrapper, StepCounter, TransformedEnv
+from torchrl.envs import EnvBase, GymWrapper
 from torchrl.envs.libs.gym import default_info_dict_reader
 
 from torchrl_oc.envs._rendering import check_gl_backend
@@ -111,27 +111,52 @@ def set_fetch_camera(gym_env: gym.Env, camera: str) -> None:
     unwrapped.mujoco_renderer.camera_id = camera_id
 
 
-class Float32Observations(gym.ObservationWrapper):
-    """Cast every float64 entry of a dict observation to float32 (in numpy, before TorchRL).
+class FetchObservations(gym.Wrapper):
+    """Float32 dict observations plus a ``"step_count"`` entry, made in numpy before TorchRL.
 
-    Cheaper per step than TorchRL's ``DoubleToFloat`` transform on the resulting tensordict.
+    Does the work of TorchRL's ``DoubleToFloat`` and ``StepCounter`` transforms (same keys,
+    dtypes and shapes: ``step_count`` is ``[1]`` int64, 0 at reset) inside the gym wrapper chain,
+    where it costs next to nothing; the two transforms on the TorchRL side cost 0.1-0.2 ms a
+    step, 10-15 % of a state-only Fetch step on these CPUs. Truncation stays with gymnasium's
+    ``TimeLimit``.
+
+    Args:
+        env: a gym env with a ``Dict`` observation space.
     """
 
     def __init__(self, env: gym.Env):
         super().__init__(env)
+        try:
+            max_steps = int(env.get_wrapper_attr("_max_episode_steps"))
+        except AttributeError:
+            max_steps = np.iinfo(np.int64).max
         spaces = {}
         for key, space in env.observation_space.spaces.items():
             if isinstance(space, gym.spaces.Box) and space.dtype == np.float64:
                 low, high = space.low.astype(np.float32), space.high.astype(np.float32)
                 space = gym.spaces.Box(low, high, space.shape, np.float32)
             spaces[key] = space
+        spaces["step_count"] = gym.spaces.Box(0, max_steps, (1,), np.int64)
         self.observation_space = gym.spaces.Dict(spaces)
+        self._step_count = 0
 
-    def observation(self, observation: dict) -> dict:
-        return {
+    def _convert(self, observation: dict) -> dict:
+        out = {
             key: value.astype(np.float32) if value.dtype == np.float64 else value
             for key, value in observation.items()
         }
+        out["step_count"] = np.array([self._step_count], dtype=np.int64)
+        return out
+
+    def reset(self, **kwargs):
+        observation, info = self.env.reset(**kwargs)
+        self._step_count = 0
+        return self._convert(observation), info
+
+    def step(self, action):
+        observation, reward, terminated, truncated, info = self.env.step(action)
+        self._step_count += 1
+        return self._convert(observation), reward, terminated, truncated, info
 
 
 def wrap_fetch_gym_env(
@@ -142,7 +167,7 @@ def wrap_fetch_gym_env(
     control_labels: bool = False,
     control_kwargs: dict | None = None,
     device: torch.device | str | None = None,
-) -> TransformedEnv:
+) -> GymWrapper:
     """Wrap a gymnasium-robotics-style Fetch env into a ready TorchRL env.
 
     Args:
@@ -161,7 +186,8 @@ def wrap_fetch_gym_env(
             gives and skips a per-step device move (a third of the wrapper's overhead).
 
     Returns:
-        a :class:`~torchrl.envs.TransformedEnv` (float32 observations, ``StepCounter``).
+        a :class:`~torchrl.envs.GymWrapper` (float32 observations, ``"step_count"``; see
+        :class:`FetchObservations`).
     """
     info_specs = {"is_success": _bool_spec()}
     if control_labels:
@@ -174,14 +200,14 @@ def wrap_fetch_gym_env(
             control_spread=Unbounded(shape=(1,), dtype=torch.float32),
         )
     base = GymWrapper(
-        Float32Observations(gym_env),
+        FetchObservations(gym_env),
         from_pixels=from_pixels,
         pixels_only=pixels_only,
         device=device,
     )
     spec = Composite(info_specs, shape=())
     base.set_info_dict_reader(TypedInfoDictReader(spec))
-    return TransformedEnv(base, StepCounter())
+    return base
 
 
 def make_fetch_env(

@@ -377,7 +377,7 @@ def make_fetch_rot_table_env(
         **gym_kwargs: passed to :class:`FetchRotTableEnv` (``reward_type``, ``table_radius``...).
 
     Returns:
-        a :class:`~torchrl.envs.TransformedEnv` with float32 observations,
+        a :class:`~torchrl.envs.GymWrapper` env with float32 observations,
         ``("next", "is_success")`` and ``"step_count"``.
 
     Raises:
