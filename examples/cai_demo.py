@@ -123,6 +123,8 @@ def main() -> None:
     config = parse_config()
     config.output_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
+    # small MLP updates: one thread is fastest here, and two stall when the other core is busy
+    torch.set_num_threads(1)
     timings = {}
 
     start = time.perf_counter()

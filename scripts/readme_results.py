@@ -49,6 +49,15 @@ def influence_detection() -> list[str]:
             if ref:
                 cells = [f"{c} ({r:.2f})" for c, r in zip(cells, ref)]
             lines.append(f"| {env} | {score} | " + " | ".join(cells) + " |")
+    lines.append("")
+    for env, result in data["envs"].items():
+        err = result.get("bf16_vs_fp32_score_abs_error")
+        if err:
+            lines.append(
+                f"- {env}: bf16 scores (same candidate actions) differ from fp32 by "
+                f"{err['mean']:.4f} nats on average, {err['max']:.4f} at most "
+                f"(mean fp32 score {err['fp32_score_mean']:.3f})."
+            )
     return [*lines, ""]
 
 
