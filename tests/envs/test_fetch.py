@@ -92,3 +92,9 @@ def test_batched_envs():
 def test_bad_arguments(kwargs, match):
     with pytest.raises(ValueError, match=match):
         make_env("FetchPush", **kwargs)
+
+
+def test_rendering_without_gl_backend_says_what_to_do(monkeypatch):
+    monkeypatch.setenv("MUJOCO_GL", "no-such-backend")
+    with pytest.raises(RuntimeError, match="MUJOCO_GL"):
+        make_env("FetchPush", from_pixels=True)
