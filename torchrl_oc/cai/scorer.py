@@ -96,6 +96,8 @@ class CAIScorer(TensorDictModuleBase):
         generator (torch.Generator, optional): RNG for the candidate actions. With a CPU generator
             the candidates (hence the scores) do not depend on ``chunk_size`` or batch layout.
         seed (int, optional): shortcut for ``generator=torch.Generator().manual_seed(seed)``.
+            The generator advances with every call, so scoring the same states twice draws new
+            candidates; to repeat a score exactly, build the scorer again with the same seed.
 
     Examples:
         >>> import torch

@@ -150,14 +150,18 @@ class FetchPickAndPlacePolicy(TensorDictModuleBase):
         action = self.scripted_action(observation, goal)
         if self.retreat_step is not None:
             step = tensordict.get(self.step_count_key).reshape(action.shape[:-1] + (1,))
-            retreat = torch.tensor([0.0, 0.0, 1.0, 1.0], dtype=action.dtype)
+            retreat = torch.tensor([0.0, 0.0, 1.0, 1.0], dtype=action.dtype, device=action.device)
             action = torch.where(step >= self.retreat_step, retreat, action)
+        # draw on the generator's device, then move next to the action
         kw = {"dtype": action.dtype, "generator": self.generator}
+        if self.generator is not None:
+            kw["device"] = self.generator.device
         if self.noise_std > 0:
-            action = action + self.noise_std * torch.randn(action.shape, **kw)
+            noise = torch.randn(action.shape, **kw).to(action.device)
+            action = action + self.noise_std * noise
         if self.random_prob > 0:
-            uniform = torch.rand(action.shape, **kw) * 2 - 1
-            pick = torch.rand(action.shape[:-1] + (1,), **kw) < self.random_prob
-            action = torch.where(pick, uniform, action)
+            uniform = torch.rand(action.shape, **kw).to(action.device) * 2 - 1
+            pick = torch.rand(action.shape[:-1] + (1,), **kw).to(action.device)
+            action = torch.where(pick < self.random_prob, uniform, action)
         tensordict.set(self.action_key, action.clamp(-1.0, 1.0))
         return tensordict

@@ -226,12 +226,10 @@ class CounterfactualControlWrapper(gym.Wrapper):
     def step(self, action):
         unwrapped = self.env.unwrapped
         model, data = unwrapped.model, unwrapped.data
-        space = self.env.action_space
         positions = []
         if self._within_reach():
             mujoco.mj_copyData(self._saved, model, data)
             for cf_action in self.counterfactual_actions:
-                cf_action = np.clip(cf_action, space.low, space.high)
                 unwrapped._set_action(cf_action)
                 unwrapped._mujoco_step(cf_action)
                 unwrapped._step_callback()

@@ -18,8 +18,9 @@ exactly ``45deg * sin(pi/40) * sin(pi (k + 1/2) / 20)``. The table is a cylinder
 about z whose position and velocity are set from ``data.time`` before every MuJoCo substep
 (angle ``theta(t)``, mean speed over the substep) and at the end of each env step (``theta(t)``,
 ``omega(t)``) inside ``_mujoco_step``; it touches only the block and the gripper, whose friction
-it drags along. So the whole table state lives in ``MjData``: ``mj_getState`` / ``mj_setState`` with
-``mjSTATE_INTEGRATION`` restore it, and counterfactual stepping with
+it drags along. So the whole table state lives in ``MjData``: saving and restoring it (as
+:class:`~torchrl_oc.envs.control_labels.CounterfactualControlWrapper` does with
+``mj_copyData``) restores the table too, and counterfactual stepping with
 ``_set_action(a); _mujoco_step(a); _step_callback()`` moves the table exactly like ``step``.
 ``data.time`` is reset to 0 at every reset, so ``t`` is the time since the episode start.
 
