@@ -61,6 +61,19 @@ def influence_detection() -> list[str]:
     return [*lines, ""]
 
 
+def influence_detection_other_seeds() -> list[str]:
+    """CAI metrics of the runs with other seeds (benchmarks/results/influence_detection_seed*/)."""
+    lines = []
+    for path in sorted(RESULTS.glob("influence_detection_seed*/influence_detection.json")):
+        data = json.loads(path.read_text())
+        parts = [
+            f"{env} CAI AUC {r['metrics']['cai']['auc']:.3f} / AP {r['metrics']['cai']['ap']:.3f}"
+            for env, r in data["envs"].items()
+        ]
+        lines.append(f"- `{data['command']}`: " + "; ".join(parts) + ".")
+    return [*lines, ""] if lines else []
+
+
 def scoring_speed() -> list[str]:
     data = _load("cai_scoring_speed.json")
     if data is None:
@@ -103,7 +116,12 @@ def env_throughput() -> list[str]:
 
 def render() -> str:
     lines = [START, ""]
-    for section in (influence_detection, scoring_speed, env_throughput):
+    for section in (
+        influence_detection,
+        influence_detection_other_seeds,
+        scoring_speed,
+        env_throughput,
+    ):
         lines += section()
     lines.append(END)
     return "\n".join(lines)
