@@ -71,7 +71,7 @@ def influence_detection_other_seeds() -> list[str]:
             for env, r in data["envs"].items()
         ]
         lines.append(f"- `{data['command']}`: " + "; ".join(parts) + ".")
-    return [*lines, ""] if lines else []
+    return ["Other seeds:", "", *lines, ""] if lines else []
 
 
 def scoring_speed() -> list[str]:
