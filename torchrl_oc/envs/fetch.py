@@ -116,9 +116,9 @@ class FetchObservations(gym.Wrapper):
 
     Does the work of TorchRL's ``DoubleToFloat`` and ``StepCounter`` transforms (same keys,
     dtypes and shapes: ``step_count`` is ``[1]`` int64, 0 at reset) inside the gym wrapper chain,
-    where it costs next to nothing; the two transforms on the TorchRL side cost 0.1-0.2 ms a
-    step, 10-15 % of a state-only Fetch step on these CPUs. Truncation stays with gymnasium's
-    ``TimeLimit``.
+    where it costs next to nothing; as TorchRL transforms the two took a noticeable share of a
+    state-only Fetch step in a profile (``benchmarks/env_throughput.py`` measures the env as a
+    whole against raw gymnasium). Truncation stays with gymnasium's ``TimeLimit``.
 
     Args:
         env: a gym env with a ``Dict`` observation space.
