@@ -1,5 +1,6 @@
 """torchrl_oc.cai."""
 
+from torchrl_oc.cai.bonus import CAIRewardBonus
 from torchrl_oc.cai.kl import (
     gaussian_entropy,
     kl_to_mixture,
@@ -11,6 +12,7 @@ from torchrl_oc.cai.scorer import CAIScorer
 from torchrl_oc.cai.training import fit_transition_model
 
 __all__ = [
+    "CAIRewardBonus",
     "CAIScorer",
     "fit_transition_model",
     "gaussian_entropy",
