@@ -1,6 +1,7 @@
 """torchrl_oc.cai."""
 
 from torchrl_oc.cai.bonus import CAIRewardBonus
+from torchrl_oc.cai.exploration import CausalActionExploration
 from torchrl_oc.cai.kl import (
     gaussian_entropy,
     kl_to_mixture,
@@ -14,6 +15,7 @@ from torchrl_oc.cai.training import fit_transition_model
 __all__ = [
     "CAIRewardBonus",
     "CAIScorer",
+    "CausalActionExploration",
     "fit_transition_model",
     "gaussian_entropy",
     "kl_to_mixture",
