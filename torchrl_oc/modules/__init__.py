@@ -1,5 +1,19 @@
 """torchrl_oc.modules."""
 
+from torchrl_oc.modules.cnn_encoder import CNNEncoder
+from torchrl_oc.modules.slot_attention import SlotAttention
+from torchrl_oc.modules.slot_autoencoder import SlotAutoencoder, SlotAutoencoderOutput
+from torchrl_oc.modules.soft_position_embedding import SoftPositionEmbedding, coordinate_grid
+from torchrl_oc.modules.spatial_broadcast_decoder import SpatialBroadcastDecoder
 from torchrl_oc.modules.transition_model import GaussianTransitionModel
 
-__all__ = ["GaussianTransitionModel"]
+__all__ = [
+    "CNNEncoder",
+    "GaussianTransitionModel",
+    "SlotAttention",
+    "SlotAutoencoder",
+    "SlotAutoencoderOutput",
+    "SoftPositionEmbedding",
+    "SpatialBroadcastDecoder",
+    "coordinate_grid",
+]

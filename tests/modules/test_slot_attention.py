@@ -1,0 +1,108 @@
+"""Tests for torchrl_oc.modules.slot_attention.SlotAttention."""
+
+import pytest
+import torch
+
+from torchrl_oc.modules import SlotAttention
+
+
+def _sa(**kw):
+    torch.manual_seed(0)
+    return SlotAttention(**{"num_slots": 4, "dim": 8, "input_dim": 6, **kw})
+
+
+@pytest.mark.parametrize("batch", [(), (3,), (2, 3)])
+def test_shapes_any_batch(batch):
+    sa = _sa()
+    inputs = torch.randn(*batch, 20, 6)
+    slots, attention = sa(inputs)
+    assert slots.shape == (*batch, 4, 8) and attention.shape == (*batch, 4, 20)
+    torch.testing.assert_close(attention.sum(-2), torch.ones(*batch, 20))
+    assert (attention >= 0).all()
+
+
+@pytest.mark.parametrize("num_slots", [1, 2, 7])
+def test_number_of_slots_changes_at_inference(num_slots):
+    sa = _sa()
+    slots, attention = sa(torch.randn(2, 20, 6), num_slots=num_slots)
+    assert slots.shape == (2, num_slots, 8) and attention.shape == (2, num_slots, 20)
+    torch.testing.assert_close(attention.sum(-2), torch.ones(2, 20))
+    assert sa.sample_slots((5,), num_slots).shape == (5, num_slots, 8)
+
+
+def test_batched_equals_one_by_one():
+    sa = _sa().double()
+    inputs, init = torch.randn(2, 3, 20, 6).double(), torch.randn(2, 3, 4, 8).double()
+    slots, attention = sa(inputs, init)
+    for i in range(2):
+        for j in range(3):
+            s, a = sa(inputs[i, j], init[i, j])
+            torch.testing.assert_close(s, slots[i, j])
+            torch.testing.assert_close(a, attention[i, j])
+
+
+def test_equivariant_to_permutations_of_initial_slots():
+    sa = _sa().double()
+    inputs, init = torch.randn(3, 20, 6).double(), torch.randn(3, 4, 8).double()
+    perm = torch.tensor([2, 0, 3, 1])
+    slots, attention = sa(inputs, init)
+    slots_p, attention_p = sa(inputs, init[:, perm])
+    torch.testing.assert_close(slots_p, slots[:, perm])
+    torch.testing.assert_close(attention_p, attention[:, perm])
+    assert not torch.allclose(slots_p, slots)  # the permutation did move the slots
+
+
+def test_invariant_to_the_order_of_inputs():
+    sa = _sa().double()
+    inputs, init = torch.randn(3, 20, 6).double(), torch.randn(3, 4, 8).double()
+    perm = torch.randperm(20, generator=torch.Generator().manual_seed(1))
+    slots, attention = sa(inputs, init)
+    slots_p, attention_p = sa(inputs[:, perm], init)
+    torch.testing.assert_close(slots_p, slots)
+    torch.testing.assert_close(attention_p, attention[..., perm])
+
+
+def test_sampled_slots_reproducible_with_generator_and_learned():
+    sa = _sa()
+    inputs = torch.randn(2, 20, 6)
+    a = sa(inputs, generator=torch.Generator().manual_seed(3))[0]
+    b = sa(inputs, generator=torch.Generator().manual_seed(3))[0]
+    c = sa(inputs, generator=torch.Generator().manual_seed(4))[0]
+    torch.testing.assert_close(a, b)
+    assert not torch.allclose(a, c)
+    a.pow(2).sum().backward()
+    assert sa.slots_mu.grad.abs().sum() > 0 and sa.slots_log_sigma.grad.abs().sum() > 0
+    assert sa.to_k.weight.grad.abs().sum() > 0
+
+
+def test_passed_slots_broadcast_and_iterations_matter():
+    sa = _sa()
+    inputs, init = torch.randn(5, 20, 6), torch.randn(4, 8)
+    slots, _ = sa(inputs, init)  # one set of initial slots for the whole batch
+    assert slots.shape == (5, 4, 8)
+    torch.testing.assert_close(slots[2], sa(inputs[2], init)[0])
+    sa.num_iterations = 1
+    assert not torch.allclose(sa(inputs, init)[0], slots)
+
+
+def test_bad_arguments_raise():
+    for kw, match in [
+        ({"num_slots": 0}, "num_slots must be a positive int"),
+        ({"dim": -1}, "dim must be a positive int"),
+        ({"num_iterations": 0}, "num_iterations must be a positive int"),
+        ({"eps": 0.0}, "eps must be a positive float"),
+        ({"mlp_hidden_dim": 0}, "mlp_hidden_dim"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            _sa(**kw)
+    sa = _sa()
+    with pytest.raises(ValueError, match="input_dim=6"):
+        sa(torch.randn(2, 20, 5))
+    with pytest.raises(ValueError, match="dim=8"):
+        sa(torch.randn(2, 20, 6), torch.randn(2, 4, 7))
+    with pytest.raises(ValueError, match="not both"):
+        sa(torch.randn(2, 20, 6), torch.randn(2, 4, 8), num_slots=4)
+    with pytest.raises(ValueError, match="does not broadcast"):
+        sa(torch.randn(2, 20, 6), torch.randn(3, 4, 8))
+    with pytest.raises(ValueError, match="num_slots must be a positive int"):
+        sa(torch.randn(2, 20, 6), num_slots=0)
