@@ -9,10 +9,12 @@ from torchrl_oc.cai.kl import (
     product_kl_to_mixture,
     variational_kl_to_mixture,
 )
+from torchrl_oc.cai.sampler import CAIPrioritizedSampler
 from torchrl_oc.cai.scorer import CAIScorer
 from torchrl_oc.cai.training import fit_transition_model
 
 __all__ = [
+    "CAIPrioritizedSampler",
     "CAIRewardBonus",
     "CAIScorer",
     "CausalActionExploration",
