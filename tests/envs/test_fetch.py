@@ -1,5 +1,6 @@
 """Tests of the Fetch task wrappers (torchrl_oc/envs/fetch.py)."""
 
+import numpy as np
 import pytest
 import torch
 from torchrl.envs import ParallelEnv, SerialEnv
@@ -98,3 +99,80 @@ def test_rendering_without_gl_backend_says_what_to_do(monkeypatch):
     monkeypatch.setenv("MUJOCO_GL", "no-such-backend")
     with pytest.raises(RuntimeError, match="MUJOCO_GL"):
         make_env("FetchPush", from_pixels=True)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        # used to fail deep inside mujoco without naming image_size
+        ({"image_size": 64.5, "from_pixels": True}, r"image_size must be an int, got 64\.5"),
+        ({"image_size": "64", "from_pixels": True}, "image_size must be an int"),
+        ({"image_size": True, "from_pixels": True}, "image_size must be an int"),
+        ({"max_episode_steps": 10.0}, "max_episode_steps must be an int"),
+        ({"from_pixels": True, "camera": 3}, "camera must be the name"),
+    ],
+)
+def test_bad_argument_types(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        make_env("FetchPush", **kwargs)
+
+
+def _sim_state(env):
+    data = env._env.unwrapped.data
+    return data.qpos.copy(), data.qvel.copy(), data.mocap_pos.copy(), data.time
+
+
+@pytest.mark.parametrize("name", ["FetchPickAndPlace", "FetchReach"])
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        ([float("nan"), 0.0, 0.0, 0.0], r"Non-finite action in 'action': 1 of 4 .*\[0\]=nan"),
+        ([0.0, 0.0, float("inf"), float("-inf")], r"2 of 4 .*\[2\]=inf, \[3\]=-inf"),
+    ],
+)
+def test_non_finite_action_raises_before_the_simulator(name, bad, match):
+    # used to make MuJoCo reset its physics mid-episode (the object jumped to its default pose)
+    envs = [make_env(name, max_episode_steps=10) for _ in range(2)]
+    for env in envs:
+        env.set_seed(5)
+        td = env.reset()
+        td["action"] = torch.full((4,), 0.5)
+        env.step(td)
+    env, twin = envs
+    before = _sim_state(env)
+    td["action"] = torch.tensor(bad)
+    with pytest.raises(ValueError, match=match):
+        env.step(td)
+    for got, want in zip(_sim_state(env), before):
+        np.testing.assert_array_equal(got, want)
+    # the env is usable: the next finite step is exactly the one of an env without the bad one
+    td["action"] = torch.full((4,), -0.3)
+    got, want = env.step(td.clone())["next"], twin.step(td.clone())["next"]
+    assert got["step_count"].item() == 2
+    for key in ("observation", "achieved_goal", "desired_goal", "reward"):
+        torch.testing.assert_close(got[key], want[key], rtol=0, atol=0)
+    for e in envs:
+        e.close()
+
+
+def test_non_finite_action_with_control_labels():
+    env = make_env("FetchPush", control_labels=True)
+    td = env.reset()
+    before = _sim_state(env)
+    td["action"] = torch.tensor([0.0, float("nan"), 0.0, 0.0])
+    with pytest.raises(ValueError, match=r"Non-finite action in 'action'.*\[1\]=nan"):
+        env.step(td)
+    for got, want in zip(_sim_state(env), before):
+        np.testing.assert_array_equal(got, want)
+    env.close()
+
+
+def test_pixels_after_another_renderer_made_its_context_current():
+    # a Fetch env's frames used to come out black (all zeros) once a MultiObjectRearrange env
+    # had rendered in the same process: gymnasium's viewer never made its context current again
+    fetch = make_env("FetchPush", from_pixels=True, image_size=32)
+    rearrange = make_env("MultiObjectRearrange", n_objects=1, from_pixels=True, image_size=32)
+    assert rearrange.rollout(2)["pixels"].float().std() > 5
+    assert fetch.rollout(2)["pixels"].float().std() > 5
+    rearrange.close()
+    fetch.close()

@@ -247,3 +247,45 @@ def test_control_labels_ignore_the_table_motion():
     assert not td["next", "control"].any()
     assert not td["next", "contact"].any()
     env.close()
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"table_radius": float("nan")}, "table_radius must be a finite number"),
+        ({"table_radius": "0.38"}, "table_radius must be a finite number"),
+        ({"rotation_deg": float("inf")}, "rotation_deg must be a finite number"),
+        ({"moving_steps": 2.5}, "moving_steps must be an int"),
+        ({"still_steps": -1}, "still_steps must be >= 0"),
+        ({"p_air_goal": 1.5}, r"p_air_goal is a probability in \[0, 1\]"),
+        ({"p_air_goal": float("nan")}, "p_air_goal must be a finite number"),
+        ({"obj_range": -0.1}, "obj_range must be >= 0"),
+        ({"target_range": 0.0}, "target_range must be > 0"),
+        ({"distance_threshold": -0.05}, "distance_threshold must be > 0"),
+    ],
+)
+def test_bad_numeric_arguments(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        FetchRotTableEnv(**kwargs)
+    with pytest.raises(ValueError, match=match):
+        make_fetch_rot_table_env(**kwargs)
+
+
+def test_bad_image_size():
+    with pytest.raises(ValueError, match=r"image_size must be an int, got 64\.5"):
+        make_fetch_rot_table_env(from_pixels=True, image_size=64.5)
+
+
+def test_non_finite_action_raises_before_the_simulator():
+    env = make_rot_table()
+    td = env.reset()
+    data = env._env.unwrapped.data
+    qpos, time = data.qpos.copy(), data.time
+    td["action"] = torch.tensor([0.0, 0.0, float("nan"), 0.0])
+    with pytest.raises(ValueError, match=r"Non-finite action in 'action'.*\[2\]=nan"):
+        env.step(td)
+    np.testing.assert_array_equal(data.qpos, qpos)
+    assert data.time == time  # the table did not turn either
+    td["action"] = torch.zeros(4)
+    assert env.step(td)["next", "step_count"].item() == 1
+    env.close()

@@ -433,15 +433,136 @@ class TestBadArgs:
             MultiObjectRearrangeEnv(2, control_labels=True, control_tol=-1.0)
         with pytest.raises(ValueError, match="control_gate_distance"):
             MultiObjectRearrangeEnv(2, control_labels=True, control_gate_distance=0.0)
-        env = MultiObjectRearrangeEnv(4, object_range=(0.01, 0.01))
-        with pytest.raises(RuntimeError, match="enlarge object_range"):
-            env.reset()
+
+    @pytest.mark.parametrize(
+        "kwargs, match",
+        [
+            # a str is a sequence: "64" used to render 6x4 images
+            ({"image_size": "64"}, r"image_size must be an int or a pair.*got '64'"),
+            # used to be truncated to (0, 64) and reported as such
+            ({"image_size": (0.5, 64)}, r"image_size .* its height is 0\.5 \(in \(0\.5, 64\)\)"),
+            ({"image_size": 64.5}, r"image_size must be an int .*got 64\.5"),
+            ({"image_size": (64, 64, 3)}, "image_size must be an int or a pair"),
+            ({"image_size": True}, "image_size must be an int or a pair"),
+            ({"max_episode_steps": 2.5}, "max_episode_steps must be an int"),
+            ({"distance_threshold": -1.0}, r"distance_threshold must be > 0 \(metres\), got -1\.0"),
+            ({"distance_threshold": 0.0}, r"distance_threshold must be > 0"),
+            ({"distance_threshold": float("nan")}, "distance_threshold must be a finite number"),
+            ({"distance_threshold": "0.05"}, "distance_threshold must be a finite number"),
+            ({"action_scale": -1}, r"action_scale must be > 0 \(metres\), got -1"),
+            ({"action_scale": float("inf")}, "action_scale must be a finite number"),
+            ({"min_goal_distance": -0.1}, r"min_goal_distance must be >= 0"),
+            ({"object_range": (0.1,)}, r"object_range must be a pair \(x, y\)"),
+            ({"object_range": (0.1, -0.1)}, r"object_range\[1\] must be >= 0"),
+            ({"object_range": (0.1, float("nan"))}, r"object_range\[1\] must be a finite"),
+            ({"object_range": (0.3, 0.2)}, "object_range=.* puts pucks off the table"),
+            ({"control_tol": float("nan")}, "control_tol must be a finite number"),
+        ],
+    )
+    def test_bad_numeric_arguments(self, kwargs, match):
+        with pytest.raises(ValueError, match=match):
+            MultiObjectRearrangeEnv(2, **kwargs)
+
+    @pytest.mark.parametrize("mode", ["rearrange", "push"])
+    def test_pucks_that_do_not_fit_fail_at_construction(self, mode):
+        # used to fail only at the first reset()
+        with pytest.raises(ValueError, match=r"object_range=\(0\.01, 0\.01\) is too small for "):
+            MultiObjectRearrangeEnv(4, mode=mode, object_range=(0.01, 0.01))
+        # goals cannot be 1 m from their starts in a 0.3 x 0.5 m area
+        with pytest.raises(ValueError, match="min_goal_distance=1.0 m"):
+            MultiObjectRearrangeEnv(1, mode=mode, min_goal_distance=1.0)
+        # a thin strip holds 4 pucks in a row: accepted, and it resets
+        env = MultiObjectRearrangeEnv(4, mode=mode, object_range=(0.0, 0.215))
+        env.reset()
+        env.close()
 
     def test_bad_action_shape(self):
         env = MultiObjectRearrangeEnv(1)
         env.reset()
         with pytest.raises(ValueError, match="action of shape"):
             _steps(env, [[0.0, 0.0, 0.0, 0.0]])
+
+    def test_step_before_reset(self):
+        # used to run with a zero desired_goal
+        env = MultiObjectRearrangeEnv(1)
+        with pytest.raises(RuntimeError, match=r"step\(\) was called before reset\(\)"):
+            _steps(env, [[0.0, 0.0]])
+        env.reset()
+        _steps(env, [[0.0, 0.0]])
+        env.close()
+
+
+class TestNonFiniteActions:
+    @pytest.mark.parametrize(
+        "action_mode, bad, match",
+        [
+            ("xy", [float("nan"), 0.5], r"Non-finite action in 'action': 1 of 2 .*\[0\]=nan"),
+            ("full", [0.5, 0.0, float("inf"), 0.0], r"1 of 4 entries .*\[2\]=inf"),
+            ("full", [float("-inf"), 0.0, 0.0, float("nan")], r"2 of 4 .*\[0\]=-inf, \[3\]=nan"),
+        ],
+    )
+    def test_raises_before_the_simulator_and_env_stays_usable(self, action_mode, bad, match):
+        # used to reset the physics mid-episode (pucks jumped off the table) without an error
+        dim = len(bad)
+        actions = [np.full(dim, 0.5), np.full(dim, -0.3)]
+        envs = [MultiObjectRearrangeEnv(2, action_mode=action_mode) for _ in range(2)]
+        for env in envs:
+            env.set_seed(4)
+            env.reset()
+            _steps(env, actions[:1])
+        env, twin = envs
+        state, goal = env.sim.get_state(), env._goal.copy()
+        with pytest.raises(ValueError, match=match):
+            _steps(env, [bad])
+        np.testing.assert_array_equal(env.sim.get_state(), state)  # nothing simulated
+        np.testing.assert_array_equal(env._goal, goal)
+        # the next finite step is exactly the one of an env that never saw the bad action
+        got, want = _steps(env, actions[1:])[0], _steps(twin, actions[1:])[0]
+        assert got["step_count"].item() == 2
+        for key in ("observation", "achieved_goal", "desired_goal", "reward"):
+            torch.testing.assert_close(got[key], want[key], rtol=0, atol=0)
+        for e in envs:
+            e.close()
+
+    def test_with_control_labels(self):
+        env = MultiObjectRearrangeEnv(1, control_labels=True, control_gate_distance=None)
+        env.reset()
+        state = env.sim.get_state()
+        with pytest.raises(ValueError, match="Non-finite action in 'action'"):
+            _steps(env, [[0.0, float("nan")]])
+        np.testing.assert_array_equal(env.sim.get_state(), state)
+        env.close()
+
+
+class TestGoalDistance:
+    @pytest.mark.parametrize("mode", ["rearrange", "push"])
+    def test_no_episode_starts_solved(self, mode):
+        # with 1 puck, 4-6 % of the episodes used to start solved
+        env = MultiObjectRearrangeEnv(1, mode=mode)
+        assert env.min_goal_distance == pytest.approx(2 * env.distance_threshold)
+        env.set_seed(0)
+        distances = []
+        for _ in range(200):
+            td = env.reset()
+            assert not td["is_success"].item()
+            distances.append(td["object_distance"].item())
+            np.testing.assert_allclose(
+                td["object_distance"].numpy(),
+                np.linalg.norm(td["achieved_goal"].numpy() - td["desired_goal"].numpy(), axis=-1),
+                atol=1e-6,
+            )
+        assert min(distances) >= env.min_goal_distance - 1e-6
+        # goals still cover the area, not just its far corners
+        assert min(distances) < env.min_goal_distance + 0.05
+        env.close()
+
+    def test_custom_min_goal_distance_for_every_puck(self):
+        env = MultiObjectRearrangeEnv(3, min_goal_distance=0.25, distance_threshold=0.02)
+        env.set_seed(1)
+        for _ in range(30):
+            td = env.reset()
+            assert (td["object_distance"] >= 0.25 - 1e-6).all()
+        env.close()
 
     def test_rendering_without_gl_backend(self, monkeypatch):
         monkeypatch.setenv("MUJOCO_GL", "no-such-backend")

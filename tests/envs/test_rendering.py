@@ -1,10 +1,20 @@
-"""Tests of the GL backend check (torchrl_oc/envs/_rendering.py)."""
+"""Tests of the GL backend check and the exit hook (torchrl_oc/envs/_rendering.py)."""
 
+import gc
 import os
+import subprocess
+import sys
+import weakref
 
 import pytest
 
-from torchrl_oc.envs._rendering import check_gl_backend, gl_context_class
+from torchrl_oc.envs._rendering import (
+    _OPEN_RENDERERS,
+    _close_open_renderers,
+    check_gl_backend,
+    close_at_exit,
+    gl_context_class,
+)
 
 
 def test_default_backend_is_headless_egl():
@@ -24,3 +34,52 @@ def test_unknown_backend_names_the_fix(monkeypatch):
     monkeypatch.setenv("MUJOCO_GL", "opengl42")
     with pytest.raises(RuntimeError, match="egl"):
         check_gl_backend()
+
+
+_EXIT_SCRIPT = """
+import torchrl_oc
+from torchrl_oc.envs import make_env
+envs = [
+    make_env("MultiObjectRearrange", n_objects=1, from_pixels=True, image_size=32),
+    make_env("FetchPush", from_pixels=True, image_size=32),
+]
+for env in envs:
+    td = env.rollout(2)
+    print(env.__class__.__name__, float(td["pixels"].float().std()))
+# no env.close(): the interpreter exits with both pixel envs open
+"""
+
+
+def test_exit_with_open_pixel_envs_is_clean():
+    # used to print "Exception ignored in: <function GLContext.__del__ ...> AttributeError:
+    # 'NoneType' object has no attribute 'eglGetCurrentContext'" (MultiObjectRearrange) at exit
+    done = subprocess.run(
+        [sys.executable, "-c", _EXIT_SCRIPT], capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 0, done.stderr
+    for noise in ("Exception ignored", "GLContext.__del__", "EGLError", "eglDestroyContext"):
+        assert noise not in done.stderr, done.stderr
+    rendered = [line.split() for line in done.stdout.splitlines()]
+    assert [name for name, _ in rendered] == ["MultiObjectRearrangeEnv", "FetchGymWrapper"]
+    assert all(float(std) > 5 for _, std in rendered)  # real images were rendered
+
+
+def test_exit_registry_does_not_keep_renderers_alive():
+    class Renderer:
+        closed = False
+
+        def close(self):
+            self.closed = True
+
+    renderer = Renderer()
+    close_at_exit(renderer)
+    assert renderer in _OPEN_RENDERERS
+    ref = weakref.ref(renderer)
+    del renderer
+    gc.collect()
+    assert ref() is None
+    # and the hook closes what is still open
+    kept = Renderer()
+    close_at_exit(kept)
+    _close_open_renderers()
+    assert kept.closed and kept not in _OPEN_RENDERERS

@@ -1,6 +1,7 @@
 """Tests of the Slide1D environment (torchrl_oc/envs/slide1d.py)."""
 
 import math
+import re
 
 import pytest
 import torch
@@ -437,3 +438,60 @@ class TestBadArgs:
         env = Slide1DEnv(seed=0)
         with pytest.raises(RuntimeError, match="reset"):
             env.step(TensorDict({"action": torch.zeros(1)}))
+
+    def test_bad_seed(self):
+        with pytest.raises(ValueError, match="seed must be an int or None"):
+            Slide1DEnv(seed=1.5)
+
+    @pytest.mark.parametrize("shape", [(4, 2), (4,), (4, 1, 1)])
+    def test_wrongly_shaped_action(self, shape):
+        # (4, 2) used to fail in a reshape ("shape '[4, 1]' is invalid for input of size 8"),
+        # (4,) and (4, 1, 1) were silently reshaped
+        env = Slide1DEnv(batch_size=(4,), seed=0)
+        td = env.reset()
+        td["action"] = torch.zeros(shape)
+        expected = (
+            rf"Expected an action of shape \(4, 1\) .* in 'action', got {re.escape(str(shape))}"
+        )
+        with pytest.raises(ValueError, match=expected):
+            env.step(td)
+
+
+class TestNonFiniteActions:
+    @pytest.mark.parametrize(
+        "value, match",
+        [
+            (math.nan, r"Non-finite action in 'action': 1 of 4 entries .*\(\[2, 0\]=nan\)"),
+            (math.inf, r"1 of 4 entries .*\[2, 0\]=inf"),
+            (-math.inf, r"\[2, 0\]=-inf"),
+        ],
+    )
+    def test_raises_and_leaves_the_state_unchanged(self, value, match):
+        # a NaN action used to give NaN observations that stayed NaN after the next step
+        env, twin = Slide1DEnv(batch_size=(4,), seed=3), Slide1DEnv(batch_size=(4,), seed=3)
+        td, td_twin = env.reset(), twin.reset()
+        torch.testing.assert_close(td["observation"], td_twin["observation"])
+        ones = torch.ones(4, 1)
+        td = step_mdp(_step(env, td, ones))
+        td_twin = step_mdp(_step(twin, td_twin, ones))
+        bad = ones.clone()
+        bad[2, 0] = value
+        with pytest.raises(ValueError, match=match):
+            _step(env, td, bad)
+        got = _step(env, td, -ones)["next"]
+        want = _step(twin, td_twin, -ones)["next"]
+        assert torch.isfinite(got["observation"]).all()
+        for key in ("observation", "step_count", "reward", "control", "contact"):
+            torch.testing.assert_close(got[key], want[key], rtol=0, atol=0)
+
+    def test_partial_step_checks_only_the_stepping_envs(self):
+        env = Slide1DEnv(batch_size=(3,), seed=0)
+        td = env.reset()
+        td["action"] = torch.tensor([[0.5], [math.nan], [0.5]])
+        td["_step"] = torch.tensor([True, False, True])
+        out = env._step(td)  # the sub-env with the NaN does not step
+        assert torch.isfinite(out["observation"]).all()
+        assert out["step_count"].squeeze(-1).tolist() == [1, 0, 1]
+        td["_step"] = torch.tensor([True, True, False])
+        with pytest.raises(ValueError, match=r"1 of 3 entries .*\[1, 0\]=nan"):
+            env._step(td)

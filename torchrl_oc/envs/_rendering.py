@@ -3,12 +3,23 @@
 MuJoCo picks its GL backend from ``MUJOCO_GL`` once, when it is first imported;
 ``import torchrl_oc`` defaults it to ``egl`` before that happens. :func:`check_gl_backend` turns
 the obscure failures of a missing backend into an error that says what to install.
+
+:func:`close_at_exit` closes the renderers that are still open when the interpreter exits,
+before the GL libraries are torn down. Without it an unclosed pixel env prints
+``Exception ignored in: GLContext.__del__ ... 'NoneType' object has no attribute
+'eglGetCurrentContext'`` (the context is freed after the ``mujoco.egl`` module was cleared), or
+an ``EGLError`` from ``eglDestroyContext`` (freed after ``mujoco.egl``'s own exit hook
+terminated the EGL display).
 """
 
 from __future__ import annotations
 
+import atexit
 import importlib
 import os
+import weakref
+
+from torchrl._utils import logger as torchrl_logger
 
 _VALID_BACKENDS = ("egl", "osmesa", "glfw")
 
@@ -61,3 +72,31 @@ def check_gl_backend() -> None:
             f"Cannot create an offscreen GL context with MUJOCO_GL={backend!r} ({err}). "
             f"Rendering (from_pixels=True) needs a working GL backend: {_INSTALL_HINTS[backend]}."
         ) from err
+
+
+#: renderers to close at exit (weak: an env that is garbage collected is not kept alive here)
+_OPEN_RENDERERS: weakref.WeakSet = weakref.WeakSet()
+
+
+def close_at_exit(renderer) -> None:
+    """Close ``renderer`` (any object with an idempotent ``close()``) at interpreter exit.
+
+    Call it once the GL backend is initialised (after :func:`check_gl_backend` or once the
+    renderer's context exists). ``mujoco.egl`` terminates its display in an ``atexit`` hook
+    registered when the first context is made; ``atexit`` runs hooks last-in first-out, so the
+    hook here is re-registered on every call and runs before that one, while EGL still works.
+    Closing the env (``env.close()``) stays the right thing to do; this only covers the
+    renderers nobody closed.
+    """
+    _OPEN_RENDERERS.add(renderer)
+    atexit.unregister(_close_open_renderers)
+    atexit.register(_close_open_renderers)
+
+
+def _close_open_renderers() -> None:
+    for renderer in list(_OPEN_RENDERERS):
+        try:
+            renderer.close()
+        except Exception as err:  # best effort at exit: the GL libraries raise many types
+            torchrl_logger.debug(f"Closing {renderer!r} at exit failed: {err!r}")
+    _OPEN_RENDERERS.clear()

@@ -39,7 +39,8 @@ from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase, GymWrapper
 from torchrl.envs.libs.gym import default_info_dict_reader
 
-from torchrl_oc.envs._rendering import check_gl_backend
+from torchrl_oc.envs._checks import check_finite_action, check_int
+from torchrl_oc.envs._rendering import check_gl_backend, close_at_exit
 
 gym.register_envs(gymnasium_robotics)
 
@@ -94,6 +95,25 @@ class TypedInfoDictReader(default_info_dict_reader):
         return tensordict
 
 
+class FetchGymWrapper(GymWrapper):
+    """A :class:`~torchrl.envs.GymWrapper` that rejects non-finite actions.
+
+    MuJoCo does not raise on a NaN or inf control: ``mj_step`` prints ``WARNING: Nan, Inf or
+    huge value in QACC`` and resets the physics state (the object jumps to its default pose)
+    while the episode carries on. This wrapper checks the action once per step, before
+    gymnasium sees it, so the episode (simulation, time limit, step count) is unchanged and the
+    env stays usable.
+
+    Raises:
+        ValueError: at ``step()``, for an action with a NaN or inf entry (the message names
+            the action key and the bad entries).
+    """
+
+    def _step(self, tensordict):
+        check_finite_action(tensordict.get(self.action_key), self.action_key)
+        return super()._step(tensordict)
+
+
 def set_fetch_camera(gym_env: gym.Env, camera: str) -> None:
     """Point the gym env's offscreen renderer at the named camera of its MuJoCo model.
 
@@ -119,6 +139,8 @@ class FetchObservations(gym.Wrapper):
     where it costs next to nothing; as TorchRL transforms the two took a noticeable share of a
     state-only Fetch step in a profile (``benchmarks/env_throughput.py`` measures the env as a
     whole against raw gymnasium). Truncation stays with gymnasium's ``TimeLimit``.
+    ``render()`` makes the env's GL context current first, so that frames stay right when
+    other renderers share the process.
 
     Args:
         env: a gym env with a ``Dict`` observation space.
@@ -147,6 +169,15 @@ class FetchObservations(gym.Wrapper):
         }
         out["step_count"] = np.array([self._step_count], dtype=np.int64)
         return out
+
+    def render(self):
+        # gymnasium's offscreen viewer makes its GL context current only when it is created;
+        # after another renderer (e.g. a MultiObjectRearrange env's) made its own current, the
+        # frame came out black. Make ours current first (one eglMakeCurrent per frame).
+        viewer = getattr(getattr(self.env.unwrapped, "mujoco_renderer", None), "viewer", None)
+        if viewer is not None:
+            viewer.make_context_current()
+        return self.env.render()
 
     def reset(self, **kwargs):
         observation, info = self.env.reset(**kwargs)
@@ -186,8 +217,10 @@ def wrap_fetch_gym_env(
             gives and skips a per-step device move (a third of the wrapper's overhead).
 
     Returns:
-        a :class:`~torchrl.envs.GymWrapper` (float32 observations, ``"step_count"``; see
-        :class:`FetchObservations`).
+        a :class:`FetchGymWrapper` (float32 observations, ``"step_count"``; see
+        :class:`FetchObservations`; non-finite actions raise a ``ValueError`` before they reach
+        the simulator). With ``from_pixels`` the gym env's renderer is closed at interpreter
+        exit if nobody closed the env (no EGL errors at exit).
     """
     info_specs = {"is_success": _bool_spec()}
     if control_labels:
@@ -199,7 +232,12 @@ def wrap_fetch_gym_env(
             contact=_bool_spec(),
             control_spread=Unbounded(shape=(1,), dtype=torch.float32),
         )
-    base = GymWrapper(
+    if from_pixels:
+        check_gl_backend()  # also initialises the GL backend before the exit hook is set
+        renderer = getattr(gym_env.unwrapped, "mujoco_renderer", None)
+        if renderer is not None:
+            close_at_exit(renderer)
+    base = FetchGymWrapper(
         FetchObservations(gym_env),
         from_pixels=from_pixels,
         pixels_only=pixels_only,
@@ -240,7 +278,11 @@ def make_fetch_env(
         **gym_kwargs: passed to ``gymnasium.make`` (e.g. ``reward_type="dense"``).
 
     Raises:
-        ValueError: for an unknown task, a bad size or episode length, or an unknown camera.
+        ValueError: for an unknown task; an ``image_size`` or ``max_episode_steps`` that is not
+            an int >= 1 (e.g. ``image_size=64.5``); ``pixels_only`` without ``from_pixels``;
+            ``control_kwargs`` without ``control_labels``; an unknown camera. At ``step()``,
+            for an action with a NaN or inf entry (before the simulator is touched: the
+            episode is unchanged, see :class:`FetchGymWrapper`).
         RuntimeError: if pixels are requested and no GL backend works (says what to install).
     """
     if name not in FETCH_TASKS:
@@ -279,10 +321,10 @@ def build_fetch_env(
             render options when ``from_pixels``); returns a time-limited Fetch-style gym env.
         the others: as in :func:`make_fetch_env`.
     """
-    if image_size < 1:
-        raise ValueError(f"image_size must be a positive number of pixels, got {image_size}.")
-    if max_episode_steps < 1:
-        raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}.")
+    image_size = check_int("image_size", image_size, minimum=1)
+    max_episode_steps = check_int("max_episode_steps", max_episode_steps, minimum=1)
+    if not isinstance(camera, str):
+        raise ValueError(f"camera must be the name of a MuJoCo camera (a str), got {camera!r}.")
     if pixels_only and not from_pixels:
         raise ValueError("pixels_only=True needs from_pixels=True.")
     if control_kwargs and not control_labels:

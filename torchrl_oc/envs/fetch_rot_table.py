@@ -64,6 +64,7 @@ from gymnasium.utils.ezpickle import EzPickle
 from gymnasium_robotics.envs.fetch import MujocoFetchEnv
 from torchrl.envs import EnvBase
 
+from torchrl_oc.envs._checks import check_int, check_number
 from torchrl_oc.envs.fetch import FETCH_ENTITY_SLICES, build_fetch_env
 
 #: Which observation dims belong to which entity: Fetch's 25 plus the table's 4.
@@ -126,9 +127,11 @@ class FetchRotTableEnv(MujocoFetchEnv, EzPickle):
         table_angle_at(t) / table_speed_at(t): the schedule, angle (rad) and speed (rad/s).
 
     Raises:
-        ValueError: for an unknown reward type, a non-positive radius or step count, a
-            probability outside [0, 1], or an ``obj_range`` that would start the block off the
-            table.
+        ValueError: for an unknown reward type; a ``table_radius``, ``target_range`` or
+            ``distance_threshold`` that is not a finite number > 0; a non-finite
+            ``rotation_deg``; a ``moving_steps`` (``still_steps``) that is not an int >= 1
+            (>= 0); a ``p_air_goal`` outside [0, 1]; a negative ``obj_range``, or one that
+            would start the block off the table.
 
     Examples:
         >>> import numpy as np
@@ -160,14 +163,18 @@ class FetchRotTableEnv(MujocoFetchEnv, EzPickle):
     ):
         if reward_type not in ("sparse", "dense"):
             raise ValueError(f"reward_type must be 'sparse' or 'dense', got {reward_type!r}.")
-        if table_radius <= 0:
-            raise ValueError(f"table_radius must be > 0 (metres), got {table_radius}.")
-        if moving_steps < 1 or still_steps < 0:
-            raise ValueError(
-                f"Need moving_steps >= 1 and still_steps >= 0, got {moving_steps}, {still_steps}."
-            )
+        table_radius = check_number("table_radius", table_radius, positive=True, unit="(metres)")
+        rotation_deg = check_number("rotation_deg", rotation_deg, unit="(degrees)")
+        moving_steps = check_int("moving_steps", moving_steps, minimum=1)
+        still_steps = check_int("still_steps", still_steps, minimum=0)
+        p_air_goal = check_number("p_air_goal", p_air_goal)
         if not 0.0 <= p_air_goal <= 1.0:
             raise ValueError(f"p_air_goal is a probability in [0, 1], got {p_air_goal}.")
+        obj_range = check_number("obj_range", obj_range, non_negative=True, unit="(metres)")
+        target_range = check_number("target_range", target_range, positive=True, unit="(metres)")
+        distance_threshold = check_number(
+            "distance_threshold", distance_threshold, positive=True, unit="(metres)"
+        )
         self.table_radius = float(table_radius)
         self.rotation = math.radians(rotation_deg)
         self.moving_steps = int(moving_steps)
@@ -378,11 +385,14 @@ def make_fetch_rot_table_env(
         **gym_kwargs: passed to :class:`FetchRotTableEnv` (``reward_type``, ``table_radius``...).
 
     Returns:
-        a :class:`~torchrl.envs.GymWrapper` env with float32 observations,
+        a :class:`~torchrl_oc.envs.fetch.FetchGymWrapper` env with float32 observations,
         ``("next", "is_success")`` and ``"step_count"``.
 
     Raises:
-        ValueError: for a bad size, episode length or camera, or pixels_only without pixels.
+        ValueError: for a bad size, episode length or camera, or pixels_only without pixels
+            (see :func:`torchrl_oc.envs.fetch.make_fetch_env`), a bad argument of
+            :class:`FetchRotTableEnv`; at ``step()``, for an action with a NaN or inf entry
+            (before the simulator is touched).
         RuntimeError: if pixels are requested and no GL backend works (says what to install).
 
     Examples:

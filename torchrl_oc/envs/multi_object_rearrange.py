@@ -57,17 +57,24 @@ from tensordict.utils import NestedKey
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from torchrl_oc.envs._checks import (
+    check_finite_action,
+    check_image_size,
+    check_int,
+    check_number,
+)
 from torchrl_oc.envs._rearrange_scene import (
     HAND_START_XY,
     MAX_OBJECTS,
     PUCK_RADIUS,
     PUSH_STARTS,
     TABLE_CENTER,
+    TABLE_HALF_EXTENT,
     RearrangeSim,
     SceneRenderer,
     observation_slices,
 )
-from torchrl_oc.envs._rendering import check_gl_backend
+from torchrl_oc.envs._rendering import check_gl_backend, close_at_exit
 
 __all__ = [
     "MultiObjectRearrangeEnv",
@@ -79,6 +86,16 @@ _MODES = ("rearrange", "push")
 _ACTION_MODES = ("xy", "full")
 _REWARD_TYPES = ("sum", "mean", "sparse")
 _CAMERAS = ("top", "top_perspective")
+#: centre distance between two sampled pucks (starts, and goals): clear of each other by 2 cm
+_MIN_SEPARATION = 2 * PUCK_RADIUS + 0.02
+#: distance of the sampled starts from the gripper's start position
+_HAND_CLEARANCE = 0.08
+#: largest object_range: the sampled pucks lie on the table
+_MAX_OBJECT_RANGE = TABLE_HALF_EXTENT - PUCK_RADIUS
+#: candidate placements drawn at once / in all by one call of ``_sample_xy``
+_SAMPLE_BATCH, _SAMPLE_TRIES = 64, 2048
+#: layouts drawn (with a fixed seed) at construction to check that the pucks fit
+_FEASIBILITY_LAYOUTS = 16
 
 
 def _as_key(key: NestedKey) -> NestedKey:
@@ -97,9 +114,10 @@ class MultiObjectRearrangeEnv(EnvBase):
     The arm is driven like gymnasium-robotics Fetch (mocap weld, 20 substeps of 0.002 s).
     Each reset restores the arm to its start pose (gripper at xy (1.10, 0.75), the robot's edge
     of the table, where the arm hides little of the table from the top camera) and samples
-    goals uniformly in the object area, rejection-sampled so that no two pucks overlap;
-    ``mode="rearrange"`` samples the starts the same way (also clear of the gripper),
-    ``mode="push"`` uses fixed starts. The object area is ``TABLE_CENTER +- object_range``
+    goals uniformly in the object area, rejection-sampled so that no two goals overlap and
+    every puck's goal is at least ``min_goal_distance`` from its start (no episode starts
+    solved); ``mode="rearrange"`` samples the starts first, the same way (no two overlap, all
+    clear of the gripper), ``mode="push"`` uses fixed starts. The object area is ``TABLE_CENTER +- object_range``
     (x 1.15-1.45, y 0.5-1.0 by default; the table spans x 1.05-1.55, y 0.4-1.1). The gripper
     target is clipped to x 1.10-1.50, y 0.45-1.05 and invisible rims along the table edges
     keep the pucks on the table.
@@ -129,6 +147,10 @@ class MultiObjectRearrangeEnv(EnvBase):
             after the step; ``"mean"``: ``-mean_k d_k``; ``"sparse"``: ``-1`` unless every
             puck is within ``distance_threshold``, then ``0``.
         distance_threshold: success radius per puck in metres (0.05).
+        min_goal_distance: smallest start-goal distance of each puck at reset, in metres;
+            ``None`` (default) gives ``2 * distance_threshold``. Any value >=
+            ``distance_threshold`` makes ``is_success`` false at every reset; 0 samples goals
+            independently of the starts (the behaviour before this option).
         terminate_on_success: set ``terminated`` when all pucks are at their goals.
         object_range: half extents (x, y) in metres of the area where starts and goals are
             sampled, centred on the table. Default ``(0.15, 0.25)``.
@@ -148,6 +170,20 @@ class MultiObjectRearrangeEnv(EnvBase):
         goal_pixels_key, goal_segmentation_key, control_key, contact_key: output keys
             (defaults in the module table).
         device: device of the output tensors.
+
+    Raises:
+        TypeError: if ``n_objects`` is not an int.
+        ValueError: at construction, for an unknown option; an ``image_size`` that is not an
+            int or a pair of ints >= 1 (e.g. ``"64"`` or ``(0.5, 64)``); a non-int or
+            non-positive ``max_episode_steps``; a non-finite or non-positive
+            ``distance_threshold``, ``action_scale`` or ``control_gate_distance``; a negative
+            ``min_goal_distance`` or ``control_tol``; an ``object_range`` that is not two
+            finite numbers >= 0, that reaches off the table, or in which the pucks (and their
+            goals, ``min_goal_distance`` from their starts) do not fit -- checked by sampling
+            layouts at construction, so that ``reset()`` does not fail later.
+            At ``step()``, for an action of the wrong shape or with a NaN / inf entry (checked
+            before the simulator is touched: the episode is unchanged and the env stays usable).
+        RuntimeError: at ``step()`` before the first ``reset()``.
 
     Returns (per step, under ``"next"``): the keys of the module docstring, ``"reward"`` and
     ``"done"`` / ``"terminated"`` / ``"truncated"``.
@@ -179,6 +215,7 @@ class MultiObjectRearrangeEnv(EnvBase):
         max_episode_steps: int | None = None,
         reward_type: Literal["sum", "mean", "sparse"] = "sum",
         distance_threshold: float = 0.05,
+        min_goal_distance: float | None = None,
         terminate_on_success: bool = False,
         object_range: tuple[float, float] = (0.15, 0.25),
         action_scale: float = 0.05,
@@ -214,23 +251,23 @@ class MultiObjectRearrangeEnv(EnvBase):
         ):
             if value not in valid:
                 raise ValueError(f"Unknown {name}={value!r}; choose one of {valid}.")
-        if isinstance(image_size, int):
-            image_size = (image_size, image_size)
-        image_size = tuple(int(s) for s in image_size)
-        if len(image_size) != 2 or min(image_size) < 1:
-            raise ValueError(
-                f"image_size must be an int or (height, width) >= 1, got {image_size}."
-            )
-        if max_episode_steps is not None and max_episode_steps < 1:
-            raise ValueError(f"max_episode_steps must be >= 1 or None, got {max_episode_steps}.")
-        object_range = np.asarray(object_range, dtype=np.float64)
-        if object_range.shape != (2,) or (object_range < 0).any():
-            raise ValueError(f"object_range must be two non-negative floats, got {object_range}.")
-        if control_tol < 0:
-            raise ValueError(f"control_tol must be >= 0 (metres), got {control_tol}.")
-        if control_gate_distance is not None and control_gate_distance <= 0:
-            raise ValueError(
-                f"control_gate_distance must be > 0 metres or None, got {control_gate_distance}."
+        image_size = check_image_size("image_size", image_size)
+        if max_episode_steps is not None:
+            max_episode_steps = check_int("max_episode_steps", max_episode_steps, minimum=1)
+        distance_threshold = check_number(
+            "distance_threshold", distance_threshold, positive=True, unit="(metres)"
+        )
+        if min_goal_distance is None:
+            min_goal_distance = 2.0 * distance_threshold
+        min_goal_distance = check_number(
+            "min_goal_distance", min_goal_distance, non_negative=True, unit="(metres)"
+        )
+        action_scale = check_number("action_scale", action_scale, positive=True, unit="(metres)")
+        object_range = self._check_object_range(object_range)
+        control_tol = check_number("control_tol", control_tol, non_negative=True, unit="(metres)")
+        if control_gate_distance is not None:
+            control_gate_distance = check_number(
+                "control_gate_distance", control_gate_distance, positive=True, unit="(metres)"
             )
         if goal_pixels is None:
             goal_pixels = from_pixels
@@ -255,7 +292,8 @@ class MultiObjectRearrangeEnv(EnvBase):
             else (2 * (self.n_objects + 1) - 1) * horizon
         )
         self.reward_type = reward_type
-        self.distance_threshold = float(distance_threshold)
+        self.distance_threshold = distance_threshold
+        self.min_goal_distance = min_goal_distance
         self.terminate_on_success = terminate_on_success
         self.object_range = object_range
         keys = {
@@ -290,9 +328,39 @@ class MultiObjectRearrangeEnv(EnvBase):
         self._renderer: SceneRenderer | None = None
         self._rng = np.random.default_rng()
         self._steps = 0
+        self._needs_reset = True
         self._goal = np.zeros((self.n_objects, 2))
         self._goal_images: dict[str, torch.Tensor] = {}
+        self._check_layouts_fit()
         self._make_specs()
+
+    # -- argument checks ------------------------------------------------------------------
+    @staticmethod
+    def _check_object_range(object_range) -> np.ndarray:
+        try:
+            rx, ry = object_range
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"object_range must be a pair (x, y) of half extents in metres, got "
+                f"{object_range!r}."
+            ) from None
+        rx = check_number("object_range[0]", rx, non_negative=True, unit="(metres)")
+        ry = check_number("object_range[1]", ry, non_negative=True, unit="(metres)")
+        out = np.array([rx, ry])
+        if (out > _MAX_OBJECT_RANGE + 1e-12).any():
+            raise ValueError(
+                f"object_range={object_range!r} puts pucks off the table; the largest is "
+                f"{tuple(np.round(_MAX_OBJECT_RANGE, 3).tolist())} (the table's half extents "
+                f"{tuple(TABLE_HALF_EXTENT.tolist())} less the puck radius {PUCK_RADIUS})."
+            )
+        return out
+
+    def _check_layouts_fit(self) -> None:
+        """Sample a few layouts with a fixed seed: fail now, not at a later ``reset()``."""
+        rng = np.random.default_rng(0)
+        for _ in range(_FEASIBILITY_LAYOUTS):
+            if self._sample_layout(rng) is None:
+                raise ValueError(self._no_layout_message())
 
     # -- specs ----------------------------------------------------------------------------
     def _make_specs(self) -> None:
@@ -340,22 +408,60 @@ class MultiObjectRearrangeEnv(EnvBase):
         )
 
     # -- sampling -------------------------------------------------------------------------
-    def _sample_xy(self, avoid: np.ndarray | None = None) -> np.ndarray:
-        """N non-overlapping xy in the object area, each at least 0.08 m from ``avoid``."""
-        min_sep = 2 * PUCK_RADIUS + 0.02
-        for _ in range(1000):
-            xy = (
-                TABLE_CENTER + self._rng.uniform(-1.0, 1.0, (self.n_objects, 2)) * self.object_range
-            )
-            dist = np.linalg.norm(xy[:, None] - xy[None], axis=-1)
-            ok = (dist + np.eye(self.n_objects) * 1e3 >= min_sep).all()
+    def _sample_xy(
+        self,
+        rng: np.random.Generator,
+        *,
+        avoid: np.ndarray | None = None,
+        away_from: np.ndarray | None = None,
+    ) -> np.ndarray | None:
+        """N xy in the object area, uniform given the constraints, or ``None`` if none found.
+
+        The pucks' centres are at least ``_MIN_SEPARATION`` apart, each at least
+        ``_HAND_CLEARANCE`` from the point ``avoid`` and puck k at least ``min_goal_distance``
+        from ``away_from[k]``. Rejection sampling, ``_SAMPLE_BATCH`` candidates at a time.
+        """
+        n = self.n_objects
+        off_diagonal = ~np.eye(n, dtype=bool)
+        for _ in range(_SAMPLE_TRIES // _SAMPLE_BATCH):
+            xy = TABLE_CENTER + rng.uniform(-1.0, 1.0, (_SAMPLE_BATCH, n, 2)) * self.object_range
+            dist = np.linalg.norm(xy[:, :, None] - xy[:, None], axis=-1)  # [M, N, N]
+            ok = ((dist >= _MIN_SEPARATION) | ~off_diagonal).all(axis=(1, 2))
             if avoid is not None:
-                ok = ok and (np.linalg.norm(xy - avoid, axis=-1) >= 0.08).all()
-            if ok:
-                return xy
-        raise RuntimeError(
-            f"Could not place {self.n_objects} non-overlapping pucks in object_range="
-            f"{self.object_range.tolist()}; enlarge object_range."
+                ok &= (np.linalg.norm(xy - avoid, axis=-1) >= _HAND_CLEARANCE).all(axis=1)
+            if away_from is not None:
+                ok &= (np.linalg.norm(xy - away_from, axis=-1) >= self.min_goal_distance).all(
+                    axis=1
+                )
+            hits = np.flatnonzero(ok)
+            if hits.size:
+                return xy[hits[0]]
+        return None
+
+    def _sample_layout(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(starts, goals)`` [N, 2] each, or ``None`` if the sampler found none."""
+        for _ in range(4):  # a new set of starts if no goals fit around these
+            if self.mode == "rearrange":
+                start = self._sample_xy(rng, avoid=HAND_START_XY)
+                if start is None:
+                    return None
+            else:
+                start = PUSH_STARTS[: self.n_objects]
+            goal = self._sample_xy(rng, away_from=start)
+            if goal is not None:
+                return start, goal
+        return None
+
+    def _no_layout_message(self) -> str:
+        hand = ""
+        if self.mode == "rearrange":
+            hand = f" and the starts >= {_HAND_CLEARANCE} m from the gripper"
+        return (
+            f"object_range={tuple(self.object_range.tolist())} is too small for "
+            f"n_objects={self.n_objects} pucks in mode={self.mode!r}: no placement found of "
+            f"{self.n_objects} non-overlapping pucks (centres >= {_MIN_SEPARATION:.2f} m apart) "
+            f"with each goal >= min_goal_distance={self.min_goal_distance} m from its start"
+            f"{hand}; enlarge object_range, or lower n_objects or min_goal_distance."
         )
 
     # -- rendering ------------------------------------------------------------------------
@@ -366,6 +472,7 @@ class MultiObjectRearrangeEnv(EnvBase):
                 self._renderer = SceneRenderer(
                     self.sim.model, h, w, camera=self.camera, geom_labels=self.sim.geom_labels
                 )
+                close_at_exit(self._renderer)
             except Exception as err:  # GL libraries raise many different error types
                 raise RuntimeError(
                     f"Cannot create the MuJoCo offscreen renderer ({err!r}). Rendering needs a "
@@ -444,13 +551,13 @@ class MultiObjectRearrangeEnv(EnvBase):
         return td
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        if self.mode == "rearrange":
-            start = self._sample_xy(avoid=HAND_START_XY)
-        else:
-            start = PUSH_STARTS[: self.n_objects]
-        self._goal = self._sample_xy()
+        layout = self._sample_layout(self._rng)
+        if layout is None:  # the construction check makes this very unlikely
+            raise RuntimeError(self._no_layout_message())
+        start, self._goal = layout
         self.sim.reset(start)
         self._steps = 0
+        self._needs_reset = False
         self._render_goal()
         td = self._observe()
         false = torch.zeros(1, dtype=torch.bool, device=self.device)
@@ -464,12 +571,19 @@ class MultiObjectRearrangeEnv(EnvBase):
         return td
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get(self.action_key).detach().cpu().numpy()
+        if self._needs_reset:
+            raise RuntimeError(
+                "MultiObjectRearrangeEnv.step() was called before reset(); call env.reset() "
+                "first (there is no goal yet)."
+            )
+        action = tensordict.get(self.action_key)
         if action.shape != (self.sim.action_dim,):
             raise ValueError(
-                f"Expected an action of shape ({self.sim.action_dim},) for "
-                f"action_mode={self.action_mode!r}, got {tuple(action.shape)}."
+                f"Expected an action of shape ({self.sim.action_dim},) in {self.action_key!r} "
+                f"for action_mode={self.action_mode!r}, got {tuple(action.shape)}."
             )
+        check_finite_action(action, self.action_key)
+        action = action.detach().cpu().numpy()
         if self.control_labels:
             gate = self.control_gate_distance
             if gate is None or self.sim.gripper_object_distance().min() <= gate:

@@ -56,6 +56,7 @@ Examples:
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Sequence
 
 import torch
@@ -63,6 +64,8 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
+
+from torchrl_oc.envs._checks import check_finite_action
 
 #: Which observation dims belong to which entity (see the module docstring).
 SLIDE1D_ENTITY_SLICES: dict[str, slice] = {
@@ -134,6 +137,17 @@ class Slide1DEnv(EnvBase):
     Returns (per step, under ``"next"``): the observation entries above, ``reward``
     ``[*B, 1]`` float32, ``done`` / ``terminated`` / ``truncated`` / ``is_success`` /
     ``control`` / ``contact`` ``[*B, 1]`` bool and ``step_count`` ``[*B, 1]`` int64.
+
+    Raises:
+        ValueError: at construction, for a ``batch_size`` that is not a sequence of positive
+            ints, a ``max_episode_steps`` that is not an int >= 1, a non-finite or
+            non-positive ``agent_speed`` / ``tolerance``, a non-finite or negative
+            ``contact_distance`` / ``friction`` / ``max_initial_gap``, a range that is not a
+            finite ``(low, high)`` pair or does not fit in ``world_bounds``, or a ``seed`` that
+            is not an int. At ``step()``, for an action that is not ``[*batch_size, 1]`` or has
+            a NaN / inf entry (checked before the state changes: the env stays usable);
+            at ``reset(set_state=True)``, for an invalid state.
+        RuntimeError: at ``step()`` before the first ``reset()``.
 
     Examples:
         >>> import torch
@@ -235,12 +249,15 @@ class Slide1DEnv(EnvBase):
         self.contact_key = contact_key
         self.step_count_key = step_count_key
         self._make_specs(action_key, reward_key)
+        self._action_shape = torch.Size((*self.batch_size, 1))
         # state, [*B, 1] each; allocated by the first reset
         self._agent_pos = self._agent_vel = self._object_pos = self._object_vel = None
         self._goal = self._step_count = None
         self._generator: torch.Generator | None = None
         if seed is None:
             seed = int(torch.empty((), dtype=torch.int64).random_().item())
+        elif isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
+            raise ValueError(f"seed must be an int or None, got {seed!r}.")
         self.set_seed(seed)
 
     @staticmethod
@@ -338,7 +355,21 @@ class Slide1DEnv(EnvBase):
             raise RuntimeError(
                 "Slide1DEnv.step() was called before reset(); call env.reset() first."
             )
-        action = tensordict.get(self.action_key).to(torch.float32).reshape(*self.batch_size, 1)
+        action = tensordict.get(self.action_key)
+        if action.shape != self._action_shape:
+            raise ValueError(
+                f"Expected an action of shape {tuple(self._action_shape)} (batch_size + (1,)) "
+                f"in {self.action_key!r}, got {tuple(action.shape)}."
+            )
+        partial = tensordict.get("_step", None)
+        # only the sub-envs that step must have finite actions
+        if partial is not None:
+            check_finite_action(
+                torch.where(partial.reshape(action.shape), action, 0.0), self.action_key
+            )
+        else:
+            check_finite_action(action, self.action_key)
+        action = action.to(torch.float32)
         agent_pos, object_pos, object_vel = self._agent_pos, self._object_pos, self._object_vel
         # the taken action and the two extreme actions, evaluated in one pass: [3, *B, 1]
         actions = torch.stack([action, *self._extremes.expand(2, *action.shape)])
@@ -354,7 +385,6 @@ class Slide1DEnv(EnvBase):
         )
         new_agent_vel = new_agent - agent_pos
         step_count = self._step_count + 1
-        partial = tensordict.get("_step", None)
         if partial is not None:  # only the selected sub-envs move
             partial = partial.reshape(*self.batch_size, 1)
             new_agent = torch.where(partial, new_agent, agent_pos)
