@@ -334,4 +334,26 @@ def test_ranking_cached_until_a_change():
     assert rb.sampler._order is order
     rb.update_priority(torch.arange(20), torch.full((20,), 50.0))
     rb.sample(8)
-    assert rb.sampler._order is not order and rb.sampler._order[0] == 0
+    assert rb.sampler._order[0] == 0
+
+
+@pytest.mark.parametrize("moved", [1, 3, 300])  # re-rank in place, or a full sort (300)
+def test_rerank_with_ties_matches_full_sort(moved):
+    """Equal totals rank by storage order, also after moving episodes in the cached ranking."""
+    g = torch.Generator().manual_seed(14)
+    data = _episodes([2] * 400, seed=14)
+    data["score"] = torch.randint(0, 4, (800,), generator=g).float()  # many equal totals
+    rb = _rb(800)
+    _fill(rb, data)
+    rb.sample(8)
+    for _ in range(5):
+        episodes = torch.randperm(400, generator=g)[:moved]
+        index = torch.cat([2 * episodes, 2 * episodes + 1])
+        rb.update_priority(index, torch.randint(0, 4, (len(index),), generator=g).float())
+        rb.sample(8)
+        fresh = CAIPrioritizedSampler(800)
+        fresh.load_state_dict(rb.sampler.state_dict())
+        fresh.episode_priorities(rb.storage)
+        assert torch.equal(rb.sampler._order, fresh._order)
+    _, probs = _expected_probs(data["episode"], rb.sampler.scores)
+    torch.testing.assert_close(rb.sampler.episode_priorities(rb.storage), probs)

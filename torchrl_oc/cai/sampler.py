@@ -11,6 +11,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from tensordict import MemoryMappedTensor, is_tensor_collection
 from tensordict.utils import NestedKey, unravel_key
@@ -20,6 +21,8 @@ from torchrl.data.replay_buffers.storages import Storage
 __all__ = ["CAIPrioritizedSampler"]
 
 _SCHEMA_VERSION = 1
+# up to this many changed episodes are moved in the cached ranking; more trigger a full sort
+_MAX_MOVED = 256
 
 
 def _as_int(cursor: Any, length: int) -> int | None:
@@ -124,16 +127,20 @@ class CAIPrioritizedSampler(Sampler):
 
     def _reset_caches(self) -> None:
         self._cache_key: tuple | None = None
+        self._ends: torch.Tensor | None = None  # [m] last index of each segment (sorted)
+        self._wraps = False  # the last segment continues at index 0 (merged into episode 0)
         self._starts: torch.Tensor | None = None  # [E] first storage index of each episode
         self._lengths: torch.Tensor | None = None  # [E]
-        self._episode_of: torch.Tensor | None = None  # [n] episode id of each storage index
         self._totals: torch.Tensor | None = None  # [E] float64 sum of scores
-        self._order: torch.Tensor | None = None  # [E] episode ids by decreasing total
+        self._order: torch.Tensor | None = None  # [E] episode ids by (-total, id)
+        self._sorted_neg: torch.Tensor | None = None  # [E] -totals[_order], ascending
+        self._dirty: list[torch.Tensor] = []  # episodes whose total changed since the ranking
         self._rank_weights = torch.zeros(0, dtype=torch.float64)
 
     def _invalidate_episodes(self) -> None:
         self._cache_key = None
         self._order = None
+        self._dirty = []
 
     @staticmethod
     def _storage_key(storage: Storage) -> tuple:
@@ -172,27 +179,58 @@ class CAIPrioritizedSampler(Sampler):
                 f"max_capacity={self._max_capacity}: use CAIPrioritizedSampler({max_size})."
             )
         key = self._storage_key(storage)
-        boundary = self._read_done(storage, n).clone()
+        boundary = self._read_done(storage, n).numpy().copy()
         is_full, cursor = key[2], key[1]
         if is_full and cursor is not None:
             boundary[cursor % n] = True
         wraps = is_full and not bool(boundary[n - 1])
         boundary[n - 1] = True
-        ends = boundary.nonzero().squeeze(-1)
-        starts = torch.cat([ends.new_zeros(1), ends[:-1] + 1])
+        ends_np = np.flatnonzero(boundary)  # numpy: ~6x faster than torch.nonzero here
+        starts_np = np.concatenate([[0], ends_np[:-1] + 1])
+        totals_np = np.add.reduceat(self._scores[:n].numpy(), starts_np, dtype=np.float64)
+        ends, starts = torch.from_numpy(ends_np), torch.from_numpy(starts_np)
+        totals = torch.from_numpy(totals_np)
         lengths = ends - starts + 1
-        episode_of = torch.repeat_interleave(torch.arange(len(ends)), lengths)
-        if wraps and len(ends) > 1:
+        wraps = wraps and len(ends) > 1
+        if wraps:
             # the segment ending at n - 1 continues at index 0: one episode (id 0)
-            episode_of[starts[-1] :] = 0
             starts = torch.cat([starts[-1:], starts[1:-1]])
             lengths = torch.cat([lengths[:1] + lengths[-1:], lengths[1:-1]])
-        self._starts, self._lengths, self._episode_of = starts, lengths, episode_of
-        self._totals = torch.zeros(len(starts), dtype=torch.float64).index_add_(
-            0, episode_of, self._scores[:n].double()
-        )
-        self._order = None
+            totals = torch.cat([totals[:1] + totals[-1:], totals[1:-1]])
+        self._ends, self._wraps = ends, wraps
+        self._starts, self._lengths, self._totals = starts, lengths, totals
+        self._order, self._dirty = None, []
         self._cache_key = key
+
+    def _episode_of(self, index: torch.Tensor) -> torch.Tensor:
+        """Episode ids of storage indices ``< len(storage)`` (cached boundaries)."""
+        segment = torch.searchsorted(self._ends, index)
+        if self._wraps:
+            segment = torch.where(segment == len(self._ends) - 1, 0, segment)
+        return segment
+
+    def _rerank(self) -> None:
+        """Move the few episodes whose total changed to their new ranks (no full sort).
+
+        The order is by decreasing total, ties by episode id (as a stable sort gives). Done in
+        numpy, whose small-array calls cost a few microseconds each (torch's cost tens).
+        """
+        moved = np.unique(np.concatenate([d.numpy() for d in self._dirty]))
+        self._dirty = []
+        order, sorted_neg = self._order.numpy(), self._sorted_neg.numpy()
+        is_moved = np.zeros(len(order), dtype=bool)
+        is_moved[moved] = True
+        keep = ~is_moved[order]
+        rest_order, rest_neg = order[keep], sorted_neg[keep]
+        neg = -self._totals.numpy()[moved]
+        by_key = np.argsort(neg, kind="stable")  # moved is sorted by id: ties stay by id
+        moved, neg = moved[by_key], neg[by_key]
+        position = np.searchsorted(rest_neg, neg, side="left")
+        hi = np.searchsorted(rest_neg, neg, side="right")
+        for j in np.flatnonzero(hi > position):  # equal totals: order by id
+            position[j] += np.count_nonzero(rest_order[position[j] : hi[j]] < moved[j])
+        self._order = torch.from_numpy(np.insert(rest_order, position, moved))
+        self._sorted_neg = torch.from_numpy(np.insert(rest_neg, position, neg))
 
     def _ensure_ranking(self, storage: Storage) -> None:
         if len(storage) == 0:
@@ -202,9 +240,16 @@ class CAIPrioritizedSampler(Sampler):
             )
         if self._cache_key is None or self._storage_key(storage) != self._cache_key:
             self._build_episodes(storage)
+        num_episodes = len(self._totals)
+        if self._order is not None and self._dirty:
+            if sum(len(d) for d in self._dirty) <= _MAX_MOVED:
+                self._rerank()
+            else:
+                self._order = None
         if self._order is None:
             self._order = torch.argsort(self._totals, descending=True, stable=True)
-        num_episodes = len(self._order)
+            self._sorted_neg = -self._totals[self._order]
+            self._dirty = []
         if len(self._rank_weights) != num_episodes:
             self._rank_weights = 1.0 / torch.arange(1, num_episodes + 1, dtype=torch.float64)
 
@@ -248,20 +293,24 @@ class CAIPrioritizedSampler(Sampler):
         return index
 
     def _set_scores(self, index: torch.Tensor, scores: torch.Tensor) -> None:
-        if index.numel() > 1:
+        if index.numel() > 1 and not bool((index[1:] > index[:-1]).all()):
             unique, inverse = torch.unique(index, return_inverse=True)
             if unique.numel() < index.numel():  # repeated indices: the last value wins
                 position = torch.arange(index.numel())
                 last = torch.full_like(unique, -1).scatter_reduce(0, inverse, position, "amax")
                 index, scores = unique, scores[last]
+        if self._cache_key is not None and index.numel() > self._cache_key[0] // 8:
+            self._invalidate_episodes()  # a large rescore: recount the totals in one pass
         if self._cache_key is not None:
             # incremental update of the episode totals (indices past the cached length are not
             # in any episode yet; they count once the boundaries are rebuilt)
-            inside = index < len(self._episode_of)
+            inside = index < self._cache_key[0]
+            episode = self._episode_of(index[inside])
             delta = scores[inside].double() - self._scores[index[inside]].double()
-            self._totals.index_add_(0, self._episode_of[index[inside]], delta)
+            self._totals.index_add_(0, episode, delta)
+            if self._order is not None:
+                self._dirty.append(episode)
         self._scores[index] = scores
-        self._order = None
 
     def update_priority(
         self,
