@@ -8,6 +8,7 @@ from torchrl.envs import Compose, TransformedEnv
 from torchrl.testing.mocking_classes import ContinuousActionVecMockEnv
 
 from torchrl_oc.cai.bonus import CAIRewardBonus
+from torchrl_oc.data import GoalReachedReward, HERReplayBuffer
 
 
 def _data(*batch, seed=0, reward=None):
@@ -150,6 +151,45 @@ def test_inside_compose_in_replay_buffer():
         max=0
     )
     torch.testing.assert_close(sample["next", "reward"], expected)
+
+
+def test_after_her_relabelling():
+    """Under our HER buffer the bonus is added to the relabelled reward, not overwritten."""
+    g = torch.Generator().manual_seed(5)
+    n = 100
+    ag = torch.randn(n, 3, generator=g) * 0.03  # close to each other: some relabels succeed
+    done = torch.zeros(n, 1, dtype=torch.bool)
+    done[9::10] = True
+    data = TensorDict(
+        {
+            "achieved_goal": ag,
+            "desired_goal": torch.ones(n, 3),  # never reached: the stored reward is always -1
+            "next": {
+                "achieved_goal": ag + 0.001,
+                "desired_goal": torch.ones(n, 3),
+                "reward": -torch.ones(n, 1),
+                "done": done,
+                "cai_score": torch.rand(n, 1, generator=g) * 3,
+            },
+        },
+        [n],
+    )
+    reward_fn = GoalReachedReward(0.05)
+    rb = HERReplayBuffer(
+        reward_fn,
+        her_ratio=1.0,
+        storage=LazyTensorStorage(n),
+        transform=CAIRewardBonus(clip_max=None),
+        batch_size=256,
+        generator=torch.Generator().manual_seed(0),
+    )
+    rb.extend(data)
+    batch = rb.sample()
+    relabelled = reward_fn(batch)
+    assert (relabelled == 0).any()  # relabelling changed rewards
+    expected = relabelled + 0.2 * batch["next", "cai_score"].clamp(0, 2)
+    torch.testing.assert_close(batch["next", "reward"], expected)
+    assert torch.equal(rb.storage[:]["next", "reward"], -torch.ones(n, 1))
 
 
 def test_errors():

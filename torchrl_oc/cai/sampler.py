@@ -82,10 +82,12 @@ class CAIPrioritizedSampler(Sampler):
     through the buffer, and only the ``end_key`` field is read. Fully overwritten episodes leave
     the ranking; a partly overwritten one keeps its remaining steps.
 
-    **Cost.** The ranking is cached: a score update adds the score changes to the episode totals
-    and the next sample sorts the episode totals once; a write rebuilds the boundaries once (one
-    pass over the done flags). Sampling itself draws ranks from the fixed ``1 / rank``
-    distribution and maps them to episodes (see ``benchmarks/results/cai_sampler_speed.json``).
+    **Cost.** The ranking is cached and never re-sorted per sample. A score update adds the
+    score changes to the episode totals; the next sample moves the changed episodes (up to 256)
+    to their new ranks, or sorts all totals once after a larger rescore. A write through the
+    buffer rebuilds the boundaries once (one pass over the done flags). Sampling draws ranks from
+    the fixed ``1 / rank`` distribution and maps them to episodes. Measured figures (10,000
+    episodes x 50 steps): ``benchmarks/results/cai_sampler_speed.json``.
 
     Args:
         max_capacity (int): size of the storage it samples from (the storage's ``max_size``).
