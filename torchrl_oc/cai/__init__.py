@@ -10,13 +10,17 @@ from torchrl_oc.cai.kl import (
     variational_kl_to_mixture,
 )
 from torchrl_oc.cai.sampler import CAIPrioritizedSampler
+from torchrl_oc.cai.schedule import CAISchedule
 from torchrl_oc.cai.scorer import CAIScorer
+from torchrl_oc.cai.trainer import CAITrainer
 from torchrl_oc.cai.training import fit_transition_model
 
 __all__ = [
     "CAIPrioritizedSampler",
     "CAIRewardBonus",
+    "CAISchedule",
     "CAIScorer",
+    "CAITrainer",
     "CausalActionExploration",
     "fit_transition_model",
     "gaussian_entropy",

@@ -1,6 +1,7 @@
 """torchrl_oc.modules."""
 
 from torchrl_oc.modules.cnn_encoder import CNNEncoder
+from torchrl_oc.modules.goal_networks import GoalConditionedMLP, RunningNormalizer
 from torchrl_oc.modules.mlp_patch_decoder import MLPPatchDecoder
 from torchrl_oc.modules.slot_attention import SlotAttention
 from torchrl_oc.modules.slot_autoencoder import SlotAutoencoder, SlotAutoencoderOutput
@@ -11,7 +12,9 @@ from torchrl_oc.modules.transition_model import GaussianTransitionModel
 __all__ = [
     "CNNEncoder",
     "GaussianTransitionModel",
+    "GoalConditionedMLP",
     "MLPPatchDecoder",
+    "RunningNormalizer",
     "SlotAttention",
     "SlotAutoencoder",
     "SlotAutoencoderOutput",

@@ -1,0 +1,478 @@
+"""DDPG + HER with causal action influence: bonus, active exploration and prioritized replay.
+
+Reproduces the RL experiments of thesis ch. 5.4 / Seitzer, Schölkopf & Martius, "Causal
+Influence Detection for Improving Efficiency in Reinforcement Learning", NeurIPS 2021,
+https://arxiv.org/abs/2106.03443, with torchrl's ``DDPGLoss`` (+ HER's target clipping and
+action penalty), ``SoftUpdate`` and collectors, and the CAI pieces of ``torchrl_oc.cai``:
+
+====================  =================================================================
+``--variant``         what changes against DDPG + HER
+====================  =================================================================
+``her``               nothing (the baseline)
+``per``               prioritized replay on TD errors (torchrl's ``PrioritizedSampler``)
+``bonus``             reward ``+ 0.2 * clip(C(s'), 0, 2)``, total clipped to <= 0
+``act``               exploratory actions are the CAI-argmax of 32 candidates
+``prio``              episodes replayed with priority ``1 / rank`` of their total CAI
+``all``               bonus + act + prio
+``intrinsic``         reward ``clip(C(s'), 0, 10)`` only, no task reward
+====================  =================================================================
+
+The loop, per iteration: collect one episode per env, update the normalisers, score and store it
+(``CAITrainer.extend``, which also trains the CAI model and rescores the buffer on the reference
+schedule), take 20 DDPG updates per episode, soft-update the targets; every ``--eval-every``
+episodes run deterministic test episodes and write ``progress.csv`` and ``progress.png``.
+
+Usage::
+
+    python examples/cai_ddpg_her.py --variant all --episodes 3000 --logdir runs/cai/all/seed0
+    python examples/cai_ddpg_her.py --variant all --episodes 3000 --logdir runs/cai/all/seed0 \
+        --resume                          # continue a killed run from its last checkpoint
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import torch
+from tensordict.nn import TensorDictModule
+from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.data import LazyTensorStorage, PrioritizedSampler, RandomSampler
+from torchrl.modules import ValueOperator
+from torchrl.objectives import SoftUpdate
+from tqdm.auto import tqdm
+
+from torchrl_oc.cai import (
+    CAIPrioritizedSampler,
+    CAIRewardBonus,
+    CAISchedule,
+    CAIScorer,
+    CAITrainer,
+    CausalActionExploration,
+)
+from torchrl_oc.data import GoalReachedReward, HERReplayBuffer
+from torchrl_oc.envs import make_env
+from torchrl_oc.modules import GaussianTransitionModel, GoalConditionedMLP, RunningNormalizer
+from torchrl_oc.objectives import GoalDDPGLoss, TransitionModelLoss
+from torchrl_oc.utils import ProgressLog, evaluate_goal_policy
+from torchrl_oc.utils.plot import plot_runs
+
+VARIANTS = ("her", "per", "bonus", "act", "prio", "all", "intrinsic")
+CAI_VARIANTS = ("bonus", "act", "prio", "all", "intrinsic")
+GOAL_ENVS = ("FetchPush", "FetchPickAndPlace", "FetchSlide", "FetchReach", "FetchRotTable")
+COLUMNS = (
+    "episodes",
+    "env_steps",
+    "success_rate",
+    "mean_cai",
+    "object_moved",
+    "object_lifted",
+    "wall_time_s",
+)
+# options that may differ between a run and its resumption
+RESUMABLE = {"episodes", "resume", "checkpoint_every", "num_workers", "progress"}
+
+
+@dataclasses.dataclass
+class Config:
+    """DDPG + HER (+ CAI) settings; the defaults are the paper's (REFERENCE.md §1)."""
+
+    variant: str = "her"
+    """one of her, per, bonus, act, prio, all, intrinsic"""
+    env: str = "FetchPickAndPlace"
+    """a Fetch task or FetchRotTable"""
+    episodes: int = 3000
+    """training episodes, the 200 random warm-up episodes included"""
+    seed: int = 0
+    """seeds torch, the envs, the buffer and the exploration"""
+    logdir: Path = Path("runs/cai_ddpg_her")
+    """where config.json, progress.csv, progress.png and checkpoint/ go"""
+    num_workers: int = 1
+    """envs, each in its own process when > 1 (MultiSyncCollector)"""
+    checkpoint_every: int = 100
+    """episodes between checkpoints (0: never)"""
+    resume: bool = False
+    """continue from logdir/checkpoint"""
+    eval_every: int = 100
+    """training episodes between evaluations"""
+    eval_episodes: int = 100
+    """deterministic test episodes per evaluation"""
+    warmup_episodes: int = 200
+    """random-action episodes before the first update"""
+    updates_per_episode: int = 20
+    """DDPG updates per collected episode"""
+    batch_size: int = 256
+    """DDPG batch size"""
+    buffer_episodes: int = 10000
+    """replay capacity in episodes"""
+    lr: float = 1e-3
+    """actor and critic learning rate"""
+    gamma: float = 0.98
+    """discount"""
+    polyak: float = 0.95
+    """target <- polyak * target + (1 - polyak) * online, once per iteration"""
+    action_l2: float = 1.0
+    """actor penalty on the squared action"""
+    random_eps: float = -1.0
+    """probability of an exploratory action; -1: 0.3 (0.2 for bonus)"""
+    noise_std: float = 0.2
+    """Gaussian action noise, in units of the action bound"""
+    her_ratio: float = 0.8
+    """share of relabelled samples (replay_k = 4)"""
+    cai_samples: int = 32
+    """K, candidate actions of the CAI estimator"""
+    cai_multiplier: float = -1.0
+    """model steps per new transition; -1: the paper's (2, or 4 with act)"""
+    cai_train_every: int = 100
+    """episodes between CAI model trainings (steps scale with it)"""
+    cai_bf16: bool = True
+    """train and score the CAI model under bf16 autocast"""
+    max_episode_steps: int = 50
+    """steps per episode (Fetch: 50)"""
+    threads: int = 1
+    """torch intra-op threads"""
+    progress: bool = True
+    """show tqdm bars"""
+
+
+def parse_config(argv: list[str] | None = None) -> Config:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    types = {"int": int, "float": float, "str": str, "Path": Path}
+    for field in dataclasses.fields(Config):
+        flag = f"--{field.name.replace('_', '-')}"
+        if field.type == "bool":
+            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=field.default)
+        else:
+            parser.add_argument(flag, type=types[field.type], default=field.default)
+    cfg = Config(**vars(parser.parse_args(argv)))
+    if cfg.variant not in VARIANTS:
+        parser.error(f"unknown --variant {cfg.variant!r}; choose one of {', '.join(VARIANTS)}")
+    if cfg.env not in GOAL_ENVS:
+        parser.error(f"unknown --env {cfg.env!r}; choose one of {', '.join(GOAL_ENVS)}")
+    for name in ("episodes", "num_workers", "eval_episodes", "eval_every", "updates_per_episode"):
+        if getattr(cfg, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(cfg, name)}")
+    return cfg
+
+
+def env_factory(cfg: Config):
+    def make():
+        import torchrl_oc.envs  # noqa: F401  (spawned workers register the envs themselves)
+
+        return make_env(cfg.env)
+
+    return make
+
+
+def check_goal_env(env) -> None:
+    keys = set(env.observation_spec.keys())
+    missing = {"observation", "achieved_goal", "desired_goal"} - keys
+    if missing:
+        raise ValueError(
+            f"--env {type(env).__name__} has no {sorted(missing)} in its observation spec: "
+            "DDPG + HER needs a goal env with observation, achieved_goal and desired_goal."
+        )
+
+
+class Agent:
+    """Everything that learns, built from the config: networks, losses, buffer, CAI parts."""
+
+    def __init__(self, cfg: Config, env) -> None:
+        check_goal_env(env)
+        obs_dim = env.observation_spec["observation"].shape[-1]
+        goal_dim = env.observation_spec["desired_goal"].shape[-1]
+        act_spec = env.action_spec
+        act_dim = act_spec.shape[-1]
+        self.obs_norm, self.goal_norm = RunningNormalizer(obs_dim), RunningNormalizer(goal_dim)
+        actor_net = GoalConditionedMLP(self.obs_norm, self.goal_norm, act_dim, tanh_output=True)
+        critic_net = GoalConditionedMLP(self.obs_norm, self.goal_norm, 1, action_dim=act_dim)
+        self.actor = TensorDictModule(
+            actor_net, in_keys=["observation", "desired_goal"], out_keys=["action"]
+        )
+        critic = ValueOperator(critic_net, in_keys=["observation", "desired_goal", "action"])
+        self.loss = GoalDDPGLoss(
+            self.actor,
+            critic,
+            action_l2=cfg.action_l2,
+            target_clip=(-1.0 / (1.0 - cfg.gamma), 0.0),
+            delay_actor=True,
+            delay_value=True,
+        )
+        self.loss.make_value_estimator(gamma=cfg.gamma)
+        self.target_updater = SoftUpdate(self.loss, eps=cfg.polyak)
+        self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=cfg.lr)
+
+        v = cfg.variant
+        capacity = cfg.buffer_episodes * cfg.max_episode_steps
+        if v == "per":
+            sampler = PrioritizedSampler(capacity, alpha=0.6, beta=0.4)
+        elif v in ("prio", "all"):
+            sampler = CAIPrioritizedSampler(capacity)
+        else:
+            sampler = RandomSampler()
+        if v in ("bonus", "all"):
+            transform = CAIRewardBonus(0.2, c_max=2.0)
+        elif v == "intrinsic":
+            transform = CAIRewardBonus.intrinsic()
+        else:
+            transform = None
+        self.rb = HERReplayBuffer(
+            GoalReachedReward(0.05),
+            her_ratio=cfg.her_ratio,
+            storage=LazyTensorStorage(capacity),
+            sampler=sampler,
+            transform=transform,
+            batch_size=cfg.batch_size,
+            generator=torch.Generator().manual_seed(cfg.seed),
+        )
+        self.cai = None
+        explorer_scorer = None
+        if v in CAI_VARIANTS:
+            model = GaussianTransitionModel(obs_dim, act_dim, goal_dim)
+            bf16 = torch.bfloat16 if cfg.cai_bf16 else None
+            scorer = CAIScorer(
+                model, act_spec, num_samples=cfg.cai_samples, autocast_dtype=bf16, seed=cfg.seed
+            )
+            active = v in ("act", "all")
+            multiplier = cfg.cai_multiplier if cfg.cai_multiplier >= 0 else (4 if active else 2)
+            self.cai = CAITrainer(
+                TransitionModelLoss(model, target_scale=50.0),
+                scorer,
+                self.rb,
+                schedule=CAISchedule(
+                    warmup_episodes=cfg.warmup_episodes,
+                    train_every=cfg.cai_train_every,
+                    episode_len=cfg.max_episode_steps,
+                    multiplier=multiplier,
+                ),
+                autocast_dtype=bf16,
+                update_priorities=v in ("prio", "all"),
+                progress=cfg.progress,
+                seed=cfg.seed,
+            )
+            if active:
+                explorer_scorer = CAIScorer(
+                    model,
+                    act_spec,
+                    num_samples=cfg.cai_samples,
+                    write_candidates=True,
+                    autocast_dtype=bf16,
+                    seed=cfg.seed + 1,
+                )
+        eps = cfg.random_eps if cfg.random_eps >= 0 else (0.2 if v == "bonus" else 0.3)
+        self.policy = CausalActionExploration(
+            self.actor,
+            act_spec,
+            scorer=explorer_scorer,
+            eps=eps,
+            fraction_active=1.0 if explorer_scorer is not None else 0.0,
+            noise_std=cfg.noise_std,
+            generator=torch.Generator().manual_seed(cfg.seed + 2),
+        )
+        self.eval_scorer = None if self.cai is None else self.cai.scorer
+
+    def store(self, batch) -> None:
+        """Update the normalisers with a collected batch and store it (scoring it for CAI)."""
+        self.obs_norm.update(batch["observation"])
+        self.goal_norm.update(torch.cat([batch["desired_goal"], batch["next", "achieved_goal"]]))
+        if self.cai is not None:
+            self.cai.extend(batch)
+        else:
+            self.rb.extend(batch)
+
+    def update(self, n: int, beta: float | None = None) -> dict[str, float]:
+        """``n`` DDPG updates on HER batches, then one soft target update."""
+        if beta is not None:
+            self.rb.sampler.beta = beta
+        stats = torch.zeros(3)
+        for _ in range(n):
+            sample = self.rb.sample()
+            out = self.loss(sample)
+            loss = out["loss_actor"] + out["loss_value"]
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            self.optimizer.step()
+            if isinstance(self.rb.sampler, PrioritizedSampler):
+                self.rb.update_priority(sample["index"], out["td_error"].sqrt())
+            stats += torch.stack([out["loss_actor"], out["loss_value"], out["pred_value"].mean()])
+        self.target_updater.step()
+        stats /= max(n, 1)
+        return dict(zip(("loss_actor", "loss_value", "q"), stats.tolist()))
+
+    def state_dict(self) -> dict:
+        state = {
+            "loss": self.loss.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "obs_norm": self.obs_norm.state_dict(),
+            "goal_norm": self.goal_norm.state_dict(),
+            "explore_rng": self.policy.generator.get_state(),
+            "rb_rng": self.rb._rng.get_state(),
+        }
+        if self.cai is not None:
+            state["cai"] = self.cai.state_dict()
+            if self.policy.scorer is not None:
+                state["explore_scorer_rng"] = self.policy.scorer.generator.get_state()
+            state["scorer_rng"] = self.cai.scorer.generator.get_state()
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        self.loss.load_state_dict(state["loss"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.obs_norm.load_state_dict(state["obs_norm"])
+        self.goal_norm.load_state_dict(state["goal_norm"])
+        self.policy.generator.set_state(state["explore_rng"])
+        self.rb._rng.set_state(state["rb_rng"])
+        if self.cai is not None:
+            self.cai.load_state_dict(state["cai"])
+            if self.policy.scorer is not None:
+                self.policy.scorer.generator.set_state(state["explore_scorer_rng"])
+            self.cai.scorer.generator.set_state(state["scorer_rng"])
+
+
+def save_checkpoint(path: Path, agent: Agent, run_state: dict) -> None:
+    """Write the checkpoint to a fresh folder, then swap it in (a kill never leaves half)."""
+    tmp = path.with_name(path.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    agent.rb.dumps(tmp / "replay_buffer")
+    torch.save(
+        {"agent": agent.state_dict(), "run": run_state, "torch_rng": torch.get_rng_state()},
+        tmp / "state.pt",
+    )
+    old = path.with_name(path.name + ".old")
+    if path.exists():
+        path.rename(old)
+    tmp.rename(path)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def load_checkpoint(path: Path, agent: Agent) -> dict:
+    state = torch.load(path / "state.pt", weights_only=False)
+    agent.rb.loads(path / "replay_buffer")
+    agent.load_state_dict(state["agent"])
+    torch.set_rng_state(state["torch_rng"])
+    return state["run"]
+
+
+def prepare_logdir(cfg: Config) -> None:
+    """Check ``--resume`` against the saved config, or refuse to overwrite another run."""
+    config_path = cfg.logdir / "config.json"
+    current = {k: str(v) for k, v in dataclasses.asdict(cfg).items()}
+    if cfg.resume:
+        if not (cfg.logdir / "checkpoint" / "state.pt").exists():
+            raise SystemExit(f"--resume: no checkpoint in {cfg.logdir / 'checkpoint'}.")
+        saved = json.loads(config_path.read_text())
+        differ = {
+            k: (saved.get(k), v)
+            for k, v in current.items()
+            if k not in RESUMABLE and saved.get(k) != v
+        }
+        if differ:
+            raise SystemExit(
+                f"--resume: {cfg.logdir} holds a run of another config; differing options "
+                f"(saved, now): {differ}. Use another --logdir or the saved options."
+            )
+    elif (cfg.logdir / "progress.csv").exists():
+        raise SystemExit(
+            f"{cfg.logdir} already holds a run; pass --resume to continue it or pick a new --logdir."
+        )
+    cfg.logdir.mkdir(parents=True, exist_ok=True)
+    config_path.write_text(json.dumps(current, indent=2) + "\n")
+    (cfg.logdir / "command.txt").write_text(" ".join(["python", *sys.argv]) + "\n")
+
+
+def make_collector(cfg: Config, agent: Agent, episodes_done: int):
+    steps = cfg.max_episode_steps
+    remaining = cfg.episodes - episodes_done
+    kwargs = dict(
+        frames_per_batch=steps * cfg.num_workers,
+        total_frames=math.ceil(remaining / cfg.num_workers) * steps * cfg.num_workers,
+        init_random_frames=max(0, cfg.warmup_episodes - episodes_done) * steps,
+        reset_at_each_iter=True,
+        auto_register_policy_transforms=False,
+    )
+    if cfg.num_workers == 1:
+        collector = Collector(env_factory(cfg)(), agent.policy, **kwargs)
+    else:
+        collector = MultiSyncCollector(
+            [env_factory(cfg)] * cfg.num_workers, agent.policy, cat_results="stack", **kwargs
+        )
+    collector.set_seed(cfg.seed + 1000 * episodes_done)
+    return collector
+
+
+def main(argv: list[str] | None = None) -> dict:
+    cfg = parse_config(argv)
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    prepare_logdir(cfg)
+    eval_env = make_env(cfg.env)
+    eval_env.set_seed(cfg.seed + 10**6)
+    agent = Agent(cfg, eval_env)
+    run = {"episodes": 0, "env_steps": 0, "updates": 0, "wall_time_s": 0.0, "rows": []}
+    if cfg.resume:
+        run = load_checkpoint(cfg.logdir / "checkpoint", agent)
+        eval_env.set_seed(cfg.seed + 10**6 + run["episodes"])
+    log = ProgressLog(cfg.logdir / "progress.csv", COLUMNS, rows=run["rows"])
+    collector = make_collector(cfg, agent, run["episodes"])
+    start = time.perf_counter() - run["wall_time_s"]
+    bar = tqdm(
+        total=cfg.episodes, initial=run["episodes"], disable=not cfg.progress, desc=cfg.variant
+    )
+    stats: dict = {}
+    for batch in collector:
+        n_episodes = int(batch["next", "done"].sum())
+        agent.store(batch)
+        run["episodes"] += n_episodes
+        run["env_steps"] += batch.numel()
+        if run["episodes"] >= cfg.warmup_episodes:
+            beta = None
+            if cfg.variant == "per":  # 0.4 -> 1 over the run
+                beta = 0.4 + 0.6 * min(1.0, run["episodes"] / cfg.episodes)
+            stats = agent.update(cfg.updates_per_episode * n_episodes, beta)
+            run["updates"] += cfg.updates_per_episode * n_episodes
+            if cfg.num_workers > 1:
+                collector.update_policy_weights_()
+        bar.update(n_episodes)
+        if run["episodes"] % cfg.eval_every < n_episodes or run["episodes"] >= cfg.episodes:
+            ev = evaluate_goal_policy(
+                eval_env,
+                agent.actor,
+                cfg.eval_episodes,
+                max_steps=cfg.max_episode_steps,
+                scorer=agent.eval_scorer
+                if agent.cai is not None and agent.cai.model_trained
+                else None,
+            )
+            run["wall_time_s"] = time.perf_counter() - start
+            log.append({**run, **ev})
+            run["rows"] = log.rows
+            plot_runs([cfg.logdir], cfg.logdir / "progress.png", title=f"{cfg.env}: {cfg.variant}")
+            bar.set_postfix(
+                success=f"{ev['success_rate']:.2f}", **{k: f"{v:.3f}" for k, v in stats.items()}
+            )
+        if cfg.checkpoint_every and (
+            run["episodes"] % cfg.checkpoint_every < n_episodes or run["episodes"] >= cfg.episodes
+        ):
+            run["wall_time_s"] = time.perf_counter() - start
+            save_checkpoint(cfg.logdir / "checkpoint", agent, run)
+            collector.set_seed(cfg.seed + 1000 * run["episodes"])  # as a resumed run does
+        if run["episodes"] >= cfg.episodes:
+            break
+    bar.close()
+    collector.shutdown()
+    eval_env.close()
+    summary = {**run, "cai_history": agent.cai.history if agent.cai is not None else []}
+    summary.pop("rows")
+    (cfg.logdir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+if __name__ == "__main__":
+    main()
