@@ -129,6 +129,8 @@ class Config:
     """K, candidate actions of the CAI estimator"""
     cai_multiplier: float = -1.0
     """model steps per new transition; -1: the paper's (2, or 4 with act)"""
+    cai_multiplier_initial: float = 8.0
+    """model steps per transition at the first training call"""
     cai_train_every: int = 100
     """episodes between CAI model trainings (steps scale with it)"""
     cai_bf16: bool = True
@@ -250,6 +252,7 @@ class Agent:
                     train_every=cfg.cai_train_every,
                     episode_len=cfg.max_episode_steps,
                     multiplier=multiplier,
+                    multiplier_initial=cfg.cai_multiplier_initial,
                 ),
                 autocast_dtype=bf16,
                 update_priorities=v in ("prio", "all"),
@@ -352,12 +355,10 @@ def save_checkpoint(path: Path, agent: Agent, run_state: dict) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
-def load_checkpoint(path: Path, agent: Agent) -> dict:
-    state = torch.load(path / "state.pt", weights_only=False)
+def load_checkpoint(path: Path, agent: Agent, state: dict) -> None:
     agent.rb.loads(path / "replay_buffer")
     agent.load_state_dict(state["agent"])
     torch.set_rng_state(state["torch_rng"])
-    return state["run"]
 
 
 def prepare_logdir(cfg: Config) -> None:
@@ -403,7 +404,6 @@ def make_collector(cfg: Config, agent: Agent, episodes_done: int):
         collector = MultiSyncCollector(
             [env_factory(cfg)] * cfg.num_workers, agent.policy, cat_results="stack", **kwargs
         )
-    collector.set_seed(cfg.seed + 1000 * episodes_done)
     return collector
 
 
@@ -413,14 +413,17 @@ def main(argv: list[str] | None = None) -> dict:
     torch.manual_seed(cfg.seed)
     prepare_logdir(cfg)
     eval_env = make_env(cfg.env)
-    eval_env.set_seed(cfg.seed + 10**6)
     agent = Agent(cfg, eval_env)
     run = {"episodes": 0, "env_steps": 0, "updates": 0, "wall_time_s": 0.0, "rows": []}
-    if cfg.resume:
-        run = load_checkpoint(cfg.logdir / "checkpoint", agent)
-        eval_env.set_seed(cfg.seed + 10**6 + run["episodes"])
-    log = ProgressLog(cfg.logdir / "progress.csv", COLUMNS, rows=run["rows"])
+    checkpoint = cfg.logdir / "checkpoint"
+    state = torch.load(checkpoint / "state.pt", weights_only=False) if cfg.resume else None
+    if state is not None:
+        run = state["run"]
     collector = make_collector(cfg, agent, run["episodes"])
+    if state is not None:  # after building the collector, which may draw random numbers
+        load_checkpoint(checkpoint, agent, state)
+    collector.set_seed(cfg.seed + 1000 * run["episodes"])
+    log = ProgressLog(cfg.logdir / "progress.csv", COLUMNS, rows=run["rows"])
     start = time.perf_counter() - run["wall_time_s"]
     bar = tqdm(
         total=cfg.episodes, initial=run["episodes"], disable=not cfg.progress, desc=cfg.variant
@@ -431,7 +434,7 @@ def main(argv: list[str] | None = None) -> dict:
         agent.store(batch)
         run["episodes"] += n_episodes
         run["env_steps"] += batch.numel()
-        if run["episodes"] >= cfg.warmup_episodes:
+        if run["episodes"] > cfg.warmup_episodes:  # updates start after the warm-up
             beta = None
             if cfg.variant == "per":  # 0.4 -> 1 over the run
                 beta = 0.4 + 0.6 * min(1.0, run["episodes"] / cfg.episodes)
@@ -441,6 +444,7 @@ def main(argv: list[str] | None = None) -> dict:
                 collector.update_policy_weights_()
         bar.update(n_episodes)
         if run["episodes"] % cfg.eval_every < n_episodes or run["episodes"] >= cfg.episodes:
+            eval_env.set_seed(cfg.seed + 10**6 + run["episodes"])  # the same after a resume
             ev = evaluate_goal_policy(
                 eval_env,
                 agent.actor,
@@ -461,7 +465,7 @@ def main(argv: list[str] | None = None) -> dict:
             run["episodes"] % cfg.checkpoint_every < n_episodes or run["episodes"] >= cfg.episodes
         ):
             run["wall_time_s"] = time.perf_counter() - start
-            save_checkpoint(cfg.logdir / "checkpoint", agent, run)
+            save_checkpoint(checkpoint, agent, run)
             collector.set_seed(cfg.seed + 1000 * run["episodes"])  # as a resumed run does
         if run["episodes"] >= cfg.episodes:
             break

@@ -1,0 +1,101 @@
+"""Smoke runs of examples/cai_ddpg_her.py: every variant, resume, and the bad-input errors."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from torchrl.testing.mocking_classes import ContinuousActionVecMockEnv
+
+from torchrl_oc.utils import ProgressLog
+
+_PATH = Path(__file__).resolve().parents[2] / "examples" / "cai_ddpg_her.py"
+_spec = importlib.util.spec_from_file_location("cai_ddpg_her", _PATH)
+example = importlib.util.module_from_spec(_spec)
+sys.modules["cai_ddpg_her"] = example  # dataclasses look the module up
+_spec.loader.exec_module(example)
+
+# a small but complete configuration: warm-up, CAI model training and rescoring, updates, evals
+SMALL = [
+    "--env", "FetchPush", "--warmup-episodes", "4", "--eval-every", "10",
+    "--eval-episodes", "2", "--updates-per-episode", "2", "--batch-size", "32",
+    "--cai-train-every", "4", "--cai-multiplier-initial", "0.25", "--cai-multiplier", "0.1",
+    "--cai-samples", "8", "--buffer-episodes", "40", "--no-progress",
+]  # fmt: skip
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    threads = torch.get_num_threads()
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.mark.parametrize("variant", example.VARIANTS)
+def test_smoke_run_of_every_variant(variant, tmp_path):
+    logdir = tmp_path / variant
+    summary = example.main(
+        [*SMALL, "--variant", variant, "--episodes", "20", "--logdir", str(logdir)]
+    )
+    assert summary["episodes"] == 20 and summary["env_steps"] == 20 * 50
+    assert summary["updates"] == (20 - 4) * 2
+    rows = ProgressLog.read(logdir / "progress.csv")
+    assert [r["episodes"] for r in rows] == [10, 20]
+    assert list(rows[0]) == list(example.COLUMNS)
+    assert all(0 <= r["success_rate"] <= 1 for r in rows)
+    assert (logdir / "progress.png").exists() and (logdir / "checkpoint" / "state.pt").exists()
+    if variant in example.CAI_VARIANTS:
+        # trained after episode 4, then every 4 episodes, and the buffer is rescored each time
+        assert [h["episode"] for h in summary["cai_history"]] == [3, 7, 11, 15, 19]
+        assert summary["cai_history"][-1]["rescored"] == 20 * 50
+        assert all(r["mean_cai"] == r["mean_cai"] for r in rows)  # not NaN
+    else:
+        assert summary["cai_history"] == []
+
+
+def _final_state(logdir: Path):
+    state = torch.load(logdir / "checkpoint" / "state.pt", weights_only=False)
+    return state["agent"]["loss"], state["run"]
+
+
+@pytest.mark.parametrize("variant", ["all", "per"])
+def test_resume_continues_exactly(variant, tmp_path):
+    args = [*SMALL, "--variant", variant, "--eval-every", "4", "--checkpoint-every", "4"]
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    example.main([*args, "--episodes", "8", "--logdir", str(straight)])
+    example.main([*args, "--episodes", "4", "--logdir", str(split)])  # "killed" after 4
+    example.main([*args, "--episodes", "8", "--logdir", str(split), "--resume"])
+    (loss_a, run_a), (loss_b, run_b) = _final_state(straight), _final_state(split)
+    for key in loss_a:
+        assert torch.equal(loss_a[key], loss_b[key]), key  # same batches and same actions
+    assert run_a["episodes"] == run_b["episodes"] == 8
+
+    def evaluations(run):  # what was measured, not when
+        return [{k: repr(v) for k, v in row.items() if k != "wall_time_s"} for row in run["rows"]]
+
+    assert evaluations(run_a) == evaluations(run_b)
+
+
+def test_bad_input_is_refused_before_anything_is_written(tmp_path):
+    with pytest.raises(SystemExit):
+        example.parse_config(["--variant", "nope"])
+    with pytest.raises(SystemExit):
+        example.parse_config(["--env", "Slide1D"])
+    with pytest.raises(ValueError, match="needs a goal env with observation, achieved_goal"):
+        example.check_goal_env(ContinuousActionVecMockEnv())
+    logdir = tmp_path / "run"
+    example.main([*SMALL, "--variant", "her", "--episodes", "4", "--logdir", str(logdir)])
+    before = (logdir / "progress.csv").read_text()
+    with pytest.raises(SystemExit, match="holds a run of another config.*variant"):
+        example.main([*SMALL, "--variant", "all", "--episodes", "8", "--logdir", str(logdir),
+                      "--resume"])  # fmt: skip
+    with pytest.raises(SystemExit, match="already holds a run"):
+        example.main([*SMALL, "--variant", "her", "--episodes", "4", "--logdir", str(logdir)])
+    with pytest.raises(SystemExit, match="no checkpoint"):
+        example.main([*SMALL, "--episodes", "4", "--logdir", str(tmp_path / "new"), "--resume"])
+    assert (logdir / "progress.csv").read_text() == before
+    assert json.loads((logdir / "config.json").read_text())["variant"] == "her"
