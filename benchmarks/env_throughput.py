@@ -4,6 +4,7 @@ Usage::
 
     python benchmarks/env_throughput.py                 # all envs, writes the JSON below
     python benchmarks/env_throughput.py --steps 500 --envs FetchPush Slide1D
+    python benchmarks/env_throughput.py --threads 1     # on a machine shared with other jobs
 
 Writes ``benchmarks/results/env_throughput.json``: for each env and mode (state / pixels), the
 TorchRL env's steps/s, the raw gymnasium env's steps/s where there is one, and their ratio.
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
@@ -91,9 +93,10 @@ def main() -> None:
     parser.add_argument("--image-size", type=int, default=64)
     parser.add_argument("--slide-batch", type=int, default=65536, help="Slide1D batch size")
     parser.add_argument("--envs", nargs="*", default=None, help="subset of env names")
+    parser.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
     parser.add_argument("--output", type=Path, default=RESULTS)
     args = parser.parse_args()
-    torch.set_num_threads(2)
+    torch.set_num_threads(args.threads)
 
     names = args.envs or [*FETCH_TASKS, "FetchRotTable", "MultiObjectRearrange", "Slide1D"]
     rows = []
@@ -132,7 +135,12 @@ def main() -> None:
 
     out = {
         "command": "python " + " ".join(sys.argv),
-        "machine": {"platform": platform.platform(), "torch_threads": torch.get_num_threads()},
+        "machine": {
+            "platform": platform.platform(),
+            "torch_threads": torch.get_num_threads(),
+            # 1/5/15-min load averages at the end: this 2-core machine may be shared
+            "load_average": os.getloadavg(),
+        },
         "date": time.strftime("%Y-%m-%d %H:%M:%S"),
         "image_size": args.image_size,
         "results": rows,

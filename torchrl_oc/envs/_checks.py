@@ -2,9 +2,9 @@
 
 :func:`check_finite_action` is the one place where every torchrl_oc env rejects a NaN or inf
 action before it reaches the simulator (MuJoCo silently resets its physics state on a NaN
-control; a pure-torch env carries the NaN on forever). It costs one sum and one
-``torch.isfinite`` of a scalar per step (``benchmarks/action_check_overhead.py`` measures it);
-the detailed message is only built on failure.
+control; a pure-torch env carries the NaN on forever). It costs one sum per step
+(``benchmarks/action_check_overhead.py`` measures it inside each env); the detailed message is
+only built on failure.
 
 The ``check_*`` argument validators raise a :class:`ValueError` that names the argument, what it
 must be and what was given.
@@ -32,6 +32,8 @@ from tensordict.utils import NestedKey
 
 #: how many bad entries a non-finite-action message lists
 _MAX_LISTED = 8
+#: actions with at most this many entries are checked in Python, larger ones with torch
+_SMALL_ACTION = 64
 
 
 def check_finite_action(action: torch.Tensor, key: NestedKey) -> None:
@@ -46,9 +48,16 @@ def check_finite_action(action: torch.Tensor, key: NestedKey) -> None:
     Raises:
         ValueError: listing the index and value of the first bad entries.
     """
-    # One reduction and no temporary: a NaN or inf entry makes the sum non-finite. A sum of
-    # finite entries can overflow to inf; the exact elementwise test then decides.
-    if not torch.isfinite(action.sum()) and not torch.isfinite(action).all():
+    # A NaN or inf entry makes the sum non-finite; a sum of finite entries that overflows to
+    # inf is sorted out by the exact elementwise test. Small actions (one env's) are summed
+    # in Python: a torch reduction costs far more inside a MuJoCo step than when timed alone
+    # (its code is cold there), see benchmarks/action_check_overhead.py.
+    if action.numel() <= _SMALL_ACTION:
+        values = action.tolist() if action.dim() == 1 else action.reshape(-1).tolist()
+        finite = math.isfinite(sum(values))
+    else:
+        finite = math.isfinite(action.sum().item())
+    if not finite and not torch.isfinite(action).all():
         raise ValueError(_non_finite_message(action, key))
 
 

@@ -153,8 +153,9 @@ class MultiObjectRearrangeEnv(EnvBase):
             independently of the starts (the behaviour before this option).
         terminate_on_success: set ``terminated`` when all pucks are at their goals.
         object_range: half extents (x, y) in metres of the area where starts and goals are
-            sampled, centred on the table. Default ``(0.15, 0.25)``.
-        action_scale: metres of gripper motion per unit action (Fetch: 0.05).
+            sampled, centred on the table. Default ``(0.15, 0.25)``; at most
+            ``(0.215, 0.315)`` (the pucks stay on the table), and large enough for the pucks.
+        action_scale: metres of gripper motion per unit action, > 0 (Fetch: 0.05).
         control_labels: write ground-truth per-object control labels ``control_key`` ([N]
             bool) and gripper-puck contacts ``contact_key`` ([N] bool), by counterfactual
             simulation like :class:`torchrl_oc.envs.control_labels.CounterfactualControlWrapper`
