@@ -1,4 +1,4 @@
-"""The README's composition snippet runs as written."""
+"""The README's composition snippets run as written, in order."""
 
 import re
 import subprocess
@@ -11,8 +11,8 @@ README = Path(__file__).parents[1] / "README.md"
 def test_readme_python_snippets_run():
     blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
     assert blocks, "README.md has no python snippet"
+    namespace: dict = {}  # later snippets build on earlier ones, as a reader would
     for block in blocks:
-        namespace: dict = {}
         exec(compile(block, str(README), "exec"), namespace)  # noqa: S102
 
 

@@ -208,12 +208,16 @@ class CAITrainer(TrainerHookBase):
     def extend(self, tensordict: TensorDictBase) -> torch.Tensor:
         """Score a collected batch, store it, and train / rescore when the schedule says so.
 
+        The batch gets ``score_key`` / ``next_score_key`` and is stored without autograd history
+        (a rollout outside ``torch.no_grad`` carries the policy's graph in its actions).
+
         Returns:
             torch.Tensor: the storage indices written.
         """
         self.score(tensordict)
         ended = int(tensordict.get(self.end_key).sum())
-        index = self.replay_buffer.extend(tensordict)
+        with torch.no_grad():
+            index = self.replay_buffer.extend(tensordict)
         if self.update_priorities:
             self.replay_buffer.update_priority(index, tensordict.get(self.score_key).reshape(-1))
         self._recent.append((index.reshape(-1).clone(), ended))

@@ -1,0 +1,106 @@
+"""Collect the CAI RL runs of examples/cai_ddpg_her.py into benchmarks/results/cai_rl/.
+
+The runs themselves are long and live outside the repository (checkpoints stay out of git)::
+
+    python examples/cai_ddpg_her.py --variant all --logdir ~/torchrl_oc_runs/cai_rl/FetchPickAndPlace/all/seed0
+    python benchmarks/cai_rl_results.py ~/torchrl_oc_runs/cai_rl
+
+For every run directory found (``<root>/<env>/<variant>/seed<k>/`` with a ``progress.csv``) this
+copies ``progress.csv``, ``progress.png``, ``config.json`` and ``command.txt`` (and
+``summary.json`` of a finished run) to ``benchmarks/results/cai_rl/<env>/<variant>/seed<k>/``,
+draws one overlay PNG per env (:mod:`torchrl_oc.utils.plot`) and writes
+``benchmarks/results/cai_rl/summary.json``: per run the episodes reached (a run that has not
+reached its ``--episodes`` is marked partial), the last and best success rates, the first
+evaluation at or above 0.6 / 0.9 / 0.95 success, and the wall-clock per training episode
+(evaluation included, since ``wall_time_s`` counts it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from pathlib import Path
+
+from torchrl_oc.utils import ProgressLog
+from torchrl_oc.utils.plot import plot_runs
+
+OUT = Path(__file__).resolve().parent / "results" / "cai_rl"
+FILES = ("progress.csv", "progress.png", "config.json", "command.txt", "summary.json")
+
+
+def first_reaching(rows: list[dict], level: float) -> float | None:
+    for row in rows:
+        if row["success_rate"] >= level:
+            return row["episodes"]
+    return None
+
+
+def summarize(run_dir: Path) -> dict:
+    rows = ProgressLog.read(run_dir / "progress.csv")
+    config = json.loads((run_dir / "config.json").read_text())
+    target = int(config["episodes"])
+    last = rows[-1] if rows else {}
+    episodes = int(last.get("episodes", 0))
+    summary = {
+        "variant": config["variant"],
+        "env": config["env"],
+        "seed": int(config["seed"]),
+        "cai_multiplier": float(config.get("cai_multiplier", -1)),
+        "eval_episodes": int(config.get("eval_episodes", 100)),
+        "target_episodes": target,
+        "episodes": episodes,
+        "partial": episodes < target,
+        "last_success_rate": last.get("success_rate"),
+        "best_success_rate": max((r["success_rate"] for r in rows), default=None),
+        "last_object_moved": last.get("object_moved"),
+        "last_object_lifted": last.get("object_lifted"),
+        "wall_time_s": last.get("wall_time_s"),
+        "s_per_episode": last["wall_time_s"] / episodes if episodes else None,
+        "command": (run_dir / "command.txt").read_text().strip()
+        if (run_dir / "command.txt").exists()
+        else None,
+    }
+    for level in (0.6, 0.9, 0.95):
+        summary[f"episodes_to_{level}"] = first_reaching(rows, level)
+    finished = run_dir / "summary.json"
+    if finished.exists():
+        history = json.loads(finished.read_text()).get("cai_history", [])
+        summary["cai_model_steps"] = sum(h["steps"] for h in history)
+        summary["cai_train_s"] = sum(h["train_s"] for h in history)
+        summary["cai_rescore_s"] = sum(h["rescore_s"] for h in history)
+    return summary
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("root", type=Path, help="folder holding <env>/<variant>/seed<k>/ runs")
+    parser.add_argument("--output", type=Path, default=OUT)
+    args = parser.parse_args()
+    runs = sorted(p.parent for p in args.root.glob("*/*/seed*/progress.csv"))
+    if not runs:
+        sys.exit(f"No runs (<env>/<variant>/seed<k>/progress.csv) under {args.root}.")
+    summaries = []
+    by_env: dict[str, list[Path]] = {}
+    for run in runs:
+        env, variant, seed = run.parts[-3:]
+        dest = args.output / env / variant / seed
+        dest.mkdir(parents=True, exist_ok=True)
+        for name in FILES:
+            if (run / name).exists():
+                shutil.copy2(run / name, dest / name)
+        summaries.append(summarize(dest))
+        by_env.setdefault(env, []).append(dest)
+    for env, dirs in by_env.items():
+        plot_runs(dirs, args.output / f"{env}_success.png", title=f"{env}: success rate")
+        plot_runs(dirs, args.output / f"{env}_object_moved.png", metric="object_moved", title=env)
+    result = {
+        "command": "python benchmarks/cai_rl_results.py " + " ".join(sys.argv[1:]),
+        "runs": summaries,
+    }
+    (args.output / "summary.json").write_text(json.dumps(result, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
