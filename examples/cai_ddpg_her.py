@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import math
 import shutil
@@ -164,12 +165,8 @@ def parse_config(argv: list[str] | None = None) -> Config:
 
 
 def env_factory(cfg: Config):
-    def make():
-        import torchrl_oc.envs  # noqa: F401  (spawned workers register the envs themselves)
-
-        return make_env(cfg.env)
-
-    return make
+    """A picklable env constructor (multi-process collectors spawn their workers)."""
+    return functools.partial(make_env, cfg.env)
 
 
 def check_goal_env(env) -> None:
@@ -235,6 +232,9 @@ class Agent:
         )
         self.cai = None
         explorer_scorer = None
+        # torch.Generator objects cannot be sent to spawned collector workers: with several
+        # workers the policy draws from the global RNG (such runs are not bit-reproducible)
+        seeded = cfg.num_workers == 1
         if v in CAI_VARIANTS:
             model = GaussianTransitionModel(obs_dim, act_dim, goal_dim)
             bf16 = torch.bfloat16 if cfg.cai_bf16 else None
@@ -266,7 +266,7 @@ class Agent:
                     num_samples=cfg.cai_samples,
                     write_candidates=True,
                     autocast_dtype=bf16,
-                    seed=cfg.seed + 1,
+                    seed=cfg.seed + 1 if seeded else None,
                 )
         eps = cfg.random_eps if cfg.random_eps >= 0 else (0.2 if v == "bonus" else 0.3)
         self.policy = CausalActionExploration(
@@ -276,7 +276,7 @@ class Agent:
             eps=eps,
             fraction_active=1.0 if explorer_scorer is not None else 0.0,
             noise_std=cfg.noise_std,
-            generator=torch.Generator().manual_seed(cfg.seed + 2),
+            generator=torch.Generator().manual_seed(cfg.seed + 2) if seeded else None,
         )
         self.eval_scorer = None if self.cai is None else self.cai.scorer
 
@@ -314,12 +314,14 @@ class Agent:
             "optimizer": self.optimizer.state_dict(),
             "obs_norm": self.obs_norm.state_dict(),
             "goal_norm": self.goal_norm.state_dict(),
-            "explore_rng": self.policy.generator.get_state(),
+            "explore_rng": None
+            if self.policy.generator is None
+            else self.policy.generator.get_state(),
             "rb_rng": self.rb._rng.get_state(),
         }
         if self.cai is not None:
             state["cai"] = self.cai.state_dict()
-            if self.policy.scorer is not None:
+            if self.policy.scorer is not None and self.policy.scorer.generator is not None:
                 state["explore_scorer_rng"] = self.policy.scorer.generator.get_state()
             state["scorer_rng"] = self.cai.scorer.generator.get_state()
         return state
@@ -329,11 +331,12 @@ class Agent:
         self.optimizer.load_state_dict(state["optimizer"])
         self.obs_norm.load_state_dict(state["obs_norm"])
         self.goal_norm.load_state_dict(state["goal_norm"])
-        self.policy.generator.set_state(state["explore_rng"])
+        if state["explore_rng"] is not None and self.policy.generator is not None:
+            self.policy.generator.set_state(state["explore_rng"])
         self.rb._rng.set_state(state["rb_rng"])
         if self.cai is not None:
             self.cai.load_state_dict(state["cai"])
-            if self.policy.scorer is not None:
+            if "explore_scorer_rng" in state and self.policy.scorer.generator is not None:
                 self.policy.scorer.generator.set_state(state["explore_scorer_rng"])
             self.cai.scorer.generator.set_state(state["scorer_rng"])
 
@@ -399,7 +402,7 @@ def make_collector(cfg: Config, agent: Agent, episodes_done: int):
         auto_register_policy_transforms=False,
     )
     if cfg.num_workers == 1:
-        collector = Collector(env_factory(cfg)(), agent.policy, **kwargs)
+        collector = Collector(make_env(cfg.env), agent.policy, **kwargs)
     else:
         collector = MultiSyncCollector(
             [env_factory(cfg)] * cfg.num_workers, agent.policy, cat_results="stack", **kwargs

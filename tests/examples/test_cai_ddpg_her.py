@@ -99,3 +99,15 @@ def test_bad_input_is_refused_before_anything_is_written(tmp_path):
         example.main([*SMALL, "--episodes", "4", "--logdir", str(tmp_path / "new"), "--resume"])
     assert (logdir / "progress.csv").read_text() == before
     assert json.loads((logdir / "config.json").read_text())["variant"] == "her"
+
+
+def test_several_workers(tmp_path):
+    logdir = tmp_path / "workers"
+    summary = example.main(
+        [*SMALL, "--variant", "all", "--episodes", "8", "--num-workers", "2", "--eval-every", "4",
+         "--logdir", str(logdir)]
+    )  # fmt: skip
+    assert summary["episodes"] == 8 and summary["env_steps"] == 8 * 50
+    state = torch.load(logdir / "checkpoint" / "state.pt", weights_only=False)
+    assert state["agent"]["cai"]["episodes"] == 8
+    assert [r["episodes"] for r in ProgressLog.read(logdir / "progress.csv")] == [4, 8]
