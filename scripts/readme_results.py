@@ -114,12 +114,95 @@ def env_throughput() -> list[str]:
     return [*lines, ""]
 
 
+def _fmt(value, spec: str = ".2f", none: str = "-") -> str:
+    return none if value is None else format(value, spec)
+
+
+def cai_rl() -> list[str]:
+    data = _load("cai_rl/summary.json")
+    if data is None:
+        return _missing("cai_rl/summary.json")
+    lines = [
+        "**CAI in RL** (`examples/cai_ddpg_her.py`, one seed each; success of deterministic test "
+        f"episodes; curves in `benchmarks/results/cai_rl/`), `{data['command']}`:",
+        "",
+        "| env | variant | CAI model steps x | episodes | last success | best | to 0.6 | to 0.9 "
+        "| s / episode |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for run in data["runs"]:
+        mult = run.get("cai_multiplier", -1)
+        cai = "-" if run["variant"] in ("her", "per") else ("paper" if mult < 0 else f"{mult:g}")
+        episodes = f"{run['episodes']}" + (
+            f" of {run['target_episodes']} (partial)" if run["partial"] else ""
+        )
+        lines.append(
+            f"| {run['env']} | {run['variant']} | {cai} | {episodes} | "
+            f"{_fmt(run['last_success_rate'])} | {_fmt(run['best_success_rate'])} | "
+            f"{_fmt(run['episodes_to_0.6'], '.0f')} | {_fmt(run['episodes_to_0.9'], '.0f')} | "
+            f"{_fmt(run['s_per_episode'])} |"
+        )
+    lines += [
+        "",
+        "_s / episode_ is the run's wall-clock over its episodes (collection, updates, CAI model "
+        "training and rescoring, evaluation), measured while two runs shared the 2 cores.",
+        "",
+    ]
+    return lines
+
+
+def sampler_speed() -> list[str]:
+    data = _load("cai_sampler_speed.json")
+    if data is None:
+        return _missing("cai_sampler_speed.json")
+    r, setup = data["results"], data["setup"]
+
+    def ms(key: str) -> str:
+        return f"{r[key]['median_ms']:.2f} ms"
+
+    return [
+        f"**CAI-prioritized sampling** ({setup['episodes']:,} episodes x "
+        f"{setup['steps_per_episode']} steps, batch {setup['batch_size']}, 1 thread), "
+        f"`{data['command']}`: sample {ms('cai_sample')} (uniform sampler {ms('random_sample')}); "
+        f"after a 50-step priority update (re-rank) {ms('cai_sample_after_update')}.",
+        "",
+    ]
+
+
+def model_update() -> list[str]:
+    data = _load("cai_model_update.json")
+    if data is None:
+        return _missing("cai_model_update.json")
+    rows = []
+    for name, res in data["results"].items():
+        det = res["detection"]
+        rows.append(
+            f"| {name} | {res['ms_per_update']:.2f} | {res['test_nll']:.3f} | "
+            f"{det['scored_fp32']['auc']:.3f} / {det['scored_fp32']['ap']:.3f} | "
+            f"{det['scored_bf16']['auc']:.3f} / {det['scored_bf16']['ap']:.3f} |"
+        )
+    setup = data["setup"]
+    return [
+        f"**CAI model update** ({setup['model']}, batch {setup['batch_size']}, "
+        f"{setup['steps']} steps on {setup['train_transitions']:,} FetchPickAndPlace "
+        f"transitions, {data['threads']} thread), `{data['command']}`:",
+        "",
+        "| training | ms / update | held-out NLL | AUC / AP (fp32 scoring) | AUC / AP (bf16 scoring) |",
+        "|---|---|---|---|---|",
+        *rows,
+        "",
+    ]
+
+
 def render() -> str:
     lines = [START, ""]
     for section in (
         influence_detection,
         influence_detection_other_seeds,
         scoring_speed,
+        model_update,
+        sampler_speed,
+        cai_rl,
         env_throughput,
     ):
         lines += section()
