@@ -195,11 +195,14 @@ class Agent:
             actor_net, in_keys=["observation", "desired_goal"], out_keys=["action"]
         )
         critic = ValueOperator(critic_net, in_keys=["observation", "desired_goal", "action"])
+        horizon = 1.0 / (1.0 - cfg.gamma)
+        # returns of a {-1, 0} reward lie in [-horizon, 0]; of the intrinsic reward in [0, 10 h]
+        clip = (0.0, 10.0 * horizon) if cfg.variant == "intrinsic" else (-horizon, 0.0)
         self.loss = GoalDDPGLoss(
             self.actor,
             critic,
             action_l2=cfg.action_l2,
-            target_clip=(-1.0 / (1.0 - cfg.gamma), 0.0),
+            target_clip=clip,
             delay_actor=True,
             delay_value=True,
         )
