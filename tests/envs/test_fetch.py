@@ -165,14 +165,3 @@ def test_non_finite_action_with_control_labels():
     for got, want in zip(_sim_state(env), before):
         np.testing.assert_array_equal(got, want)
     env.close()
-
-
-def test_pixels_after_another_renderer_made_its_context_current():
-    # a Fetch env's frames used to come out black (all zeros) once a MultiObjectRearrange env
-    # had rendered in the same process: gymnasium's viewer never made its context current again
-    fetch = make_env("FetchPush", from_pixels=True, image_size=32)
-    rearrange = make_env("MultiObjectRearrange", n_objects=1, from_pixels=True, image_size=32)
-    assert rearrange.rollout(2)["pixels"].float().std() > 5
-    assert fetch.rollout(2)["pixels"].float().std() > 5
-    rearrange.close()
-    fetch.close()

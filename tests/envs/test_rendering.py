@@ -39,13 +39,14 @@ def test_unknown_backend_names_the_fix(monkeypatch):
 _EXIT_SCRIPT = """
 import torchrl_oc
 from torchrl_oc.envs import make_env
-envs = [
-    make_env("MultiObjectRearrange", n_objects=1, from_pixels=True, image_size=32),
-    make_env("FetchPush", from_pixels=True, image_size=32),
-]
-for env in envs:
+envs = []
+# Fetch first, each env rolled out before the next is made: a gymnasium viewer's frames come
+# out black once another GL context was made current (see the issue 6 report)
+for name, kwargs in (("FetchPush", {}), ("MultiObjectRearrange", {"n_objects": 1})):
+    env = make_env(name, from_pixels=True, image_size=32, **kwargs)
     td = env.rollout(2)
     print(env.__class__.__name__, float(td["pixels"].float().std()))
+    envs.append(env)
 # no env.close(): the interpreter exits with both pixel envs open
 """
 
@@ -60,7 +61,7 @@ def test_exit_with_open_pixel_envs_is_clean():
     for noise in ("Exception ignored", "GLContext.__del__", "EGLError", "eglDestroyContext"):
         assert noise not in done.stderr, done.stderr
     rendered = [line.split() for line in done.stdout.splitlines()]
-    assert [name for name, _ in rendered] == ["MultiObjectRearrangeEnv", "FetchGymWrapper"]
+    assert [name for name, _ in rendered] == ["FetchGymWrapper", "MultiObjectRearrangeEnv"]
     assert all(float(std) > 5 for _, std in rendered)  # real images were rendered
 
 

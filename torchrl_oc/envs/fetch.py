@@ -139,8 +139,6 @@ class FetchObservations(gym.Wrapper):
     where it costs next to nothing; as TorchRL transforms the two took a noticeable share of a
     state-only Fetch step in a profile (``benchmarks/env_throughput.py`` measures the env as a
     whole against raw gymnasium). Truncation stays with gymnasium's ``TimeLimit``.
-    ``render()`` makes the env's GL context current first, so that frames stay right when
-    other renderers share the process.
 
     Args:
         env: a gym env with a ``Dict`` observation space.
@@ -169,15 +167,6 @@ class FetchObservations(gym.Wrapper):
         }
         out["step_count"] = np.array([self._step_count], dtype=np.int64)
         return out
-
-    def render(self):
-        # gymnasium's offscreen viewer makes its GL context current only when it is created;
-        # after another renderer (e.g. a MultiObjectRearrange env's) made its own current, the
-        # frame came out black. Make ours current first (one eglMakeCurrent per frame).
-        viewer = getattr(getattr(self.env.unwrapped, "mujoco_renderer", None), "viewer", None)
-        if viewer is not None:
-            viewer.make_context_current()
-        return self.env.render()
 
     def reset(self, **kwargs):
         observation, info = self.env.reset(**kwargs)
