@@ -84,6 +84,8 @@ def main() -> None:
     summaries = []
     by_env: dict[str, list[Path]] = {}
     for run in runs:
+        if not ProgressLog.read(run / "progress.csv"):
+            continue  # started, no evaluation yet
         env, variant, seed = run.parts[-3:]
         dest = args.output / env / variant / seed
         dest.mkdir(parents=True, exist_ok=True)

@@ -127,8 +127,8 @@ def cai_rl() -> list[str]:
         f"episodes; curves in `benchmarks/results/cai_rl/`), `{data['command']}`:",
         "",
         "| env | variant | CAI model steps x | episodes | last success | best | to 0.6 | to 0.9 "
-        "| s / episode |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| moved / lifted (last) | s / episode |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for run in data["runs"]:
         mult = run.get("cai_multiplier", -1)
@@ -140,12 +140,16 @@ def cai_rl() -> list[str]:
             f"| {run['env']} | {run['variant']} | {cai} | {episodes} | "
             f"{_fmt(run['last_success_rate'])} | {_fmt(run['best_success_rate'])} | "
             f"{_fmt(run['episodes_to_0.6'], '.0f')} | {_fmt(run['episodes_to_0.9'], '.0f')} | "
+            f"{_fmt(run['last_object_moved'])} / {_fmt(run['last_object_lifted'])} | "
             f"{_fmt(run['s_per_episode'])} |"
         )
     lines += [
         "",
+        "_CAI model steps x_: model updates per new transition after the first training call "
+        "(the paper's schedule is 4 for `all` / `act`, 2 otherwise; 1 here to fit a session). "
+        "_moved / lifted_: share of test episodes in which the object moved > 5 cm / rose > 5 cm. "
         "_s / episode_ is the run's wall-clock over its episodes (collection, updates, CAI model "
-        "training and rescoring, evaluation), measured while two runs shared the 2 cores.",
+        "training and rescoring, evaluation), measured while two or three runs shared the 2 cores.",
         "",
     ]
     return lines
