@@ -5,11 +5,18 @@ from torchrl_oc.modules.goal_networks import GoalConditionedMLP, RunningNormaliz
 from torchrl_oc.modules.mlp_patch_decoder import MLPPatchDecoder
 from torchrl_oc.modules.slot_attention import SlotAttention
 from torchrl_oc.modules.slot_autoencoder import SlotAutoencoder, SlotAutoencoderOutput
+from torchrl_oc.modules.slot_checkpoint import (
+    SLOT_MODELS,
+    load_slot_model,
+    register_slot_model,
+    save_slot_model,
+)
 from torchrl_oc.modules.soft_position_embedding import SoftPositionEmbedding, coordinate_grid
 from torchrl_oc.modules.spatial_broadcast_decoder import SpatialBroadcastDecoder
 from torchrl_oc.modules.transition_model import GaussianTransitionModel
 
 __all__ = [
+    "SLOT_MODELS",
     "CNNEncoder",
     "GaussianTransitionModel",
     "GoalConditionedMLP",
@@ -21,4 +28,7 @@ __all__ = [
     "SoftPositionEmbedding",
     "SpatialBroadcastDecoder",
     "coordinate_grid",
+    "load_slot_model",
+    "register_slot_model",
+    "save_slot_model",
 ]

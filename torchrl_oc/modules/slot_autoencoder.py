@@ -15,6 +15,7 @@ from torch import nn
 
 from torchrl_oc.modules.cnn_encoder import CNNEncoder
 from torchrl_oc.modules.slot_attention import SlotAttention
+from torchrl_oc.modules.slot_checkpoint import register_slot_model
 from torchrl_oc.modules.spatial_broadcast_decoder import SpatialBroadcastDecoder
 
 __all__ = ["SlotAutoencoder", "SlotAutoencoderOutput"]
@@ -33,6 +34,7 @@ class SlotAutoencoderOutput(NamedTuple):
     """``[*B, K, h, w]`` Slot Attention's last attention on the encoder's feature map."""
 
 
+@register_slot_model
 class SlotAutoencoder(nn.Module):
     """Slot Attention pixel autoencoder (Locatello et al. 2020, https://arxiv.org/abs/2006.15055).
 
@@ -129,7 +131,19 @@ class SlotAutoencoder(nn.Module):
             channels=(hidden,) * 4,
             out_channels=in_channels,
         )
-        return cls(encoder, slot_attention, decoder)
+        model = cls(encoder, slot_attention, decoder)
+        # what :func:`~torchrl_oc.modules.slot_checkpoint.save_slot_model` stores to rebuild it
+        model.build_kwargs = {
+            "image_size": tuple(decoder.output_size),
+            "num_slots": num_slots,
+            "slot_dim": slot_dim,
+            "hidden": hidden,
+            "in_channels": in_channels,
+            "encoder_strides": encoder_strides,
+            "broadcast_size": broadcast_size,
+            "num_iterations": num_iterations,
+        }
+        return model
 
     def forward(
         self,
