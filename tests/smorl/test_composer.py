@@ -1,0 +1,72 @@
+"""SubgoalComposer on the real env: cycling through sub-goals, skipping solved ones, metrics."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_oc.smorl import SubgoalComposer, make_smorl_env
+
+
+def passive(td):
+    return td.set("action", torch.zeros(2))
+
+
+def _current_and_goal(td):
+    """Sub-goal 0: puck 0 where it is now (solved); sub-goal 1: puck 1 at its goal."""
+    slots = td["slots"]
+    where = torch.stack([slots["where"][1], td["desired_goal"][1]])
+    what = slots["what"][1:3].clone()
+    return TensorDict(
+        {"what": what, "where": where, "present": torch.ones(2, dtype=torch.bool)}, [2]
+    )
+
+
+def test_steps_through_subgoals_and_skips_solved_ones():
+    env = make_smorl_env(2, max_episode_steps=100)
+    env.set_seed(0)
+    composer = SubgoalComposer(
+        env,
+        passive,
+        _current_and_goal,
+        horizon=20,
+        max_steps=100,
+        generator=torch.Generator().manual_seed(0),
+    )
+    stats = composer.run_episode()
+    trace = composer.last_trace
+    attempts = [(g, n) for g, n, solved in trace if not solved]
+    skipped = [g for g, n, solved in trace if solved]
+    assert attempts == [(1, 20)] * 5  # only the unsolved sub-goal is attempted, H steps each
+    assert skipped and set(skipped) == {0} and all(n == 0 for g, n, s in trace if s)
+    # cyclic: the solved sub-goal is visited (and skipped) between the attempts
+    assert [g for g, _, _ in trace][:4] in ([0, 1, 0, 1], [1, 0, 1, 0])
+    assert stats["steps"] == 100
+    assert stats["final_distance"] == pytest.approx(stats["initial_distance"])  # nothing moved
+    env.close()
+
+
+def test_all_solved_ends_the_episode_and_evaluate_averages():
+    env = make_smorl_env(2, max_episode_steps=100)
+    env.set_seed(1)
+
+    def already_there(td):
+        slots = td["slots"][1:]
+        return TensorDict(
+            {"what": slots["what"], "where": slots["where"], "present": slots["present"]}, [2]
+        )
+
+    composer = SubgoalComposer(env, passive, already_there, horizon=20)
+    assert composer.run_episode()["steps"] == 0 and composer.last_trace == []
+    gt = env.transform[0]
+    push = lambda td: td.set("action", torch.tensor([1.0, 0.0]))  # noqa: E731  (drive +x)
+    composer = SubgoalComposer(env, push, gt.goal_slots, horizon=20)
+    stats = composer.evaluate(2)
+    assert stats["eval_episodes"] == 2 and stats["mean_steps"] == 100
+    assert 0 <= stats["success_rate"] <= 1
+    passive_stats = SubgoalComposer(env, passive, gt.goal_slots, horizon=20).evaluate(2)
+    assert passive_stats["avg_final_distance"] == pytest.approx(passive_stats["passive_distance"])
+    with pytest.raises(ValueError, match="horizon must be a positive int"):
+        SubgoalComposer(env, passive, gt.goal_slots, horizon=0)
+    env.close()

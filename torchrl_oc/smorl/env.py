@@ -1,0 +1,108 @@
+"""The SMORL training and evaluation envs: MultiObjectRearrange + slots (+ an imagined goal)."""
+
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+from typing import Literal
+
+import torch
+from torchrl.envs import Compose, EnvBase, TransformedEnv
+
+from torchrl_oc.envs import make_env
+from torchrl_oc.smorl.goal_sampler import SMORLGoalSampler
+from torchrl_oc.smorl.goal_space import GoalSpaceDensity
+from torchrl_oc.smorl.matching_reward import MatchingReward
+from torchrl_oc.transforms import GroundTruthSlots
+
+__all__ = ["make_slot_transform", "make_smorl_env"]
+
+
+def make_slot_transform(representation: Literal["gt", "slots"], encoder: str | Path | None = None):
+    """``GroundTruthSlots()`` for ``"gt"``; the slot encoder transform from ``encoder`` for ``"slots"``.
+
+    ``"slots"`` needs ``torchrl_oc.transforms.SlotEncoderTransform`` (its ``from_checkpoint``)
+    and an encoder checkpoint path; both are checked here with a clear error.
+
+    Examples:
+        >>> type(make_slot_transform("gt")).__name__
+        'GroundTruthSlots'
+        >>> make_slot_transform("slots")
+        Traceback (most recent call last):
+        ...
+        ValueError: representation='slots' needs an encoder checkpoint: pass encoder=PATH ...
+    """
+    if representation == "gt":
+        return GroundTruthSlots()
+    if representation != "slots":
+        raise ValueError(f"Unknown representation={representation!r}; choose 'gt' or 'slots'.")
+    if encoder is None or str(encoder) == "":
+        raise ValueError(
+            "representation='slots' needs an encoder checkpoint: pass encoder=PATH (--encoder "
+            "PATH), a slot model saved with torchrl_oc.modules.save_slot_model."
+        )
+    transforms = importlib.import_module("torchrl_oc.transforms")
+    cls = getattr(transforms, "SlotEncoderTransform", None)
+    if cls is None or not hasattr(cls, "from_checkpoint"):
+        raise ValueError(
+            "representation='slots' needs torchrl_oc.transforms.SlotEncoderTransform."
+            "from_checkpoint, which this installation does not have; use representation='gt'."
+        )
+    if not Path(encoder).exists():
+        raise ValueError(f"The encoder checkpoint {encoder} does not exist.")
+    return cls.from_checkpoint(encoder)
+
+
+def make_smorl_env(
+    n_objects: int,
+    *,
+    mode: Literal["rearrange", "push"] = "rearrange",
+    representation: Literal["gt", "slots"] = "gt",
+    encoder: str | Path | None = None,
+    max_episode_steps: int | None = None,
+    density: GoalSpaceDensity | None = None,
+    reward: MatchingReward | None = None,
+    generator: torch.Generator | None = None,
+    **env_kwargs,
+) -> EnvBase:
+    """``MultiObjectRearrange`` (``action_mode="xy"``) with slots and, given a density, SMORL goals.
+
+    Reference: SMORL (Zadaianchuk, Seitzer & Martius 2021, https://arxiv.org/abs/2011.14381).
+    Without ``density`` it is the evaluation env (slots only); with it the training env: each
+    reset imagines a goal slot (:class:`SMORLGoalSampler`) and, with ``reward``, each step is
+    rewarded by eq. (7). A module-level function so that collector workers can build it.
+
+    Args:
+        n_objects (int): pucks, 1 to 4.
+
+    Keyword Args:
+        mode: ``"rearrange"`` or ``"push"``.
+        representation: ``"gt"`` (:class:`~torchrl_oc.transforms.GroundTruthSlots`) or
+            ``"slots"`` (the slot encoder, from ``encoder``; renders pixels).
+        max_episode_steps (int, optional): the env's horizon (training: one sub-goal, H).
+        density, reward, generator: of :class:`SMORLGoalSampler`.
+        **env_kwargs: other ``MultiObjectRearrange`` options.
+
+    Examples:
+        >>> env = make_smorl_env(2, max_episode_steps=5)
+        >>> td = env.rollout(5)
+        >>> td["slots"].shape
+        torch.Size([5, 3])
+        >>> env.close()
+    """
+    slots = make_slot_transform(representation, encoder)
+    if representation == "slots":
+        env_kwargs.setdefault("from_pixels", True)
+        env_kwargs.setdefault("goal_pixels", True)
+    base = make_env(
+        "MultiObjectRearrange",
+        n_objects=n_objects,
+        mode=mode,
+        action_mode="xy",
+        max_episode_steps=max_episode_steps,
+        **env_kwargs,
+    )
+    transforms = [slots]
+    if density is not None:
+        transforms.append(SMORLGoalSampler(density, reward=reward, generator=generator))
+    return TransformedEnv(base, Compose(*transforms))

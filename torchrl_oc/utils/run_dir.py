@@ -1,0 +1,118 @@
+"""Run-directory plumbing of the example scripts: config dataclass -> argparse, logdir, checkpoints.
+
+The examples (``examples/smorl.py``; ``examples/cai_ddpg_her.py`` has the same logic inline)
+keep ``config.json``, ``command.txt``, ``progress.csv`` / ``progress.png`` and ``checkpoint/``
+in ``--logdir``; ``--resume`` continues a run from its checkpoint and refuses a config that
+differs in anything but the options that may change between a run and its resumption.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import shutil
+import sys
+from collections.abc import Callable, Collection, Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+
+__all__ = ["load_checkpoint", "parse_dataclass", "prepare_logdir", "save_checkpoint"]
+
+_TYPES = {"int": int, "float": float, "str": str, "Path": Path}
+
+
+def parse_dataclass(
+    config_cls: type,
+    argv: list[str] | None = None,
+    *,
+    description: str | None = None,
+    check: Callable[[Any, argparse.ArgumentParser], None] | None = None,
+):
+    """Build ``config_cls`` from the command line: one ``--flag`` per field.
+
+    ``bool`` fields become ``--flag / --no-flag``; ``int``, ``float``, ``str`` and ``Path``
+    fields take a value. ``check(cfg, parser)`` may call ``parser.error`` for bad values
+    (argparse exits with status 2 and the message).
+
+    Examples:
+        >>> import dataclasses
+        >>> @dataclasses.dataclass
+        ... class Cfg:
+        ...     steps: int = 10
+        ...     progress: bool = True
+        >>> parse_dataclass(Cfg, ["--steps", "3", "--no-progress"])
+        Cfg(steps=3, progress=False)
+    """
+    parser = argparse.ArgumentParser(description=description)
+    for field in dataclasses.fields(config_cls):
+        flag = f"--{field.name.replace('_', '-')}"
+        kind = field.type if isinstance(field.type, str) else field.type.__name__
+        if kind == "bool":
+            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=field.default)
+        else:
+            parser.add_argument(flag, type=_TYPES[kind], default=field.default)
+    cfg = config_cls(**vars(parser.parse_args(argv)))
+    if check is not None:
+        check(cfg, parser)
+    return cfg
+
+
+def prepare_logdir(cfg, logdir: Path, resume: bool, resumable: Collection[str]) -> None:
+    """Check ``--resume`` against the saved ``config.json``, or refuse to overwrite another run.
+
+    Writes ``config.json`` (every field as a string) and ``command.txt``. Raises
+    ``SystemExit`` with the reason (nothing is written then).
+    """
+    config_path = logdir / "config.json"
+    current = {k: str(v) for k, v in dataclasses.asdict(cfg).items()}
+    if resume:
+        if not (logdir / "checkpoint" / "state.pt").exists():
+            raise SystemExit(f"--resume: no checkpoint in {logdir / 'checkpoint'}.")
+        saved = json.loads(config_path.read_text())
+        differ = {
+            k: (saved.get(k), v)
+            for k, v in current.items()
+            if k not in resumable and saved.get(k) != v
+        }
+        if differ:
+            raise SystemExit(
+                f"--resume: {logdir} holds a run of another config; differing options "
+                f"(saved, now): {differ}. Use another --logdir or the saved options."
+            )
+    elif (logdir / "progress.csv").exists():
+        raise SystemExit(
+            f"{logdir} already holds a run; pass --resume to continue it or pick a new --logdir."
+        )
+    logdir.mkdir(parents=True, exist_ok=True)
+    config_path.write_text(json.dumps(current, indent=2) + "\n")
+    (logdir / "command.txt").write_text(" ".join(["python", *sys.argv]) + "\n")
+
+
+def save_checkpoint(path: Path, buffers: Mapping[str, Any], state: dict) -> None:
+    """Write ``state.pt`` and each replay buffer (``rb.dumps``) to a fresh folder, then swap it in.
+
+    A kill during the write never leaves a half checkpoint. The torch RNG state is saved too.
+    """
+    tmp = path.with_name(path.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    for name, rb in buffers.items():
+        rb.dumps(tmp / name)
+    torch.save({**state, "torch_rng": torch.get_rng_state()}, tmp / "state.pt")
+    old = path.with_name(path.name + ".old")
+    if path.exists():
+        path.rename(old)
+    tmp.rename(path)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def load_checkpoint(path: Path, buffers: Mapping[str, Any]) -> dict:
+    """Load the buffers saved by :func:`save_checkpoint` and return its state (RNG restored)."""
+    state = torch.load(path / "state.pt", weights_only=False)
+    for name, rb in buffers.items():
+        rb.loads(path / name)
+    torch.set_rng_state(state["torch_rng"])
+    return state
