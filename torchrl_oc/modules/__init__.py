@@ -1,6 +1,7 @@
 """torchrl_oc.modules."""
 
 from torchrl_oc.modules.cnn_encoder import CNNEncoder
+from torchrl_oc.modules.dinosaur import Dinosaur, DinosaurOutput, FeatureProjection
 from torchrl_oc.modules.goal_attention import (
     GoalConditionedAttention,
     SlotGoalActor,
@@ -18,13 +19,19 @@ from torchrl_oc.modules.slot_checkpoint import (
     register_slot_model,
     save_slot_model,
 )
+from torchrl_oc.modules.slot_mixer_decoder import SlotMixerDecoder
 from torchrl_oc.modules.soft_position_embedding import SoftPositionEmbedding, coordinate_grid
 from torchrl_oc.modules.spatial_broadcast_decoder import SpatialBroadcastDecoder
 from torchrl_oc.modules.transition_model import GaussianTransitionModel
+from torchrl_oc.modules.video_slot_model import VideoSlotModel, VideoSlotOutput
+from torchrl_oc.modules.vit_feature_extractor import ViTFeatureExtractor, load_vit_weights
 
 __all__ = [
     "SLOT_MODELS",
     "CNNEncoder",
+    "Dinosaur",
+    "DinosaurOutput",
+    "FeatureProjection",
     "GaussianTransitionModel",
     "GoalConditionedAttention",
     "GoalConditionedMLP",
@@ -36,10 +43,15 @@ __all__ = [
     "SlotGoalActor",
     "SlotGoalCritic",
     "SlotGoalNetwork",
+    "SlotMixerDecoder",
     "SoftPositionEmbedding",
     "SpatialBroadcastDecoder",
+    "ViTFeatureExtractor",
+    "VideoSlotModel",
+    "VideoSlotOutput",
     "coordinate_grid",
     "load_slot_model",
+    "load_vit_weights",
     "make_slot_goal_sac_actor",
     "register_slot_model",
     "save_slot_model",
