@@ -1,0 +1,631 @@
+"""SMORL: SAC with goal-conditioned attention over slots, on multi-object rearrangement.
+
+Reproduces thesis ch. 4 / Zadaianchuk, Seitzer & Martius, "Self-supervised Visual Reinforcement
+Learning with Object-centric Representations", ICLR 2021, https://arxiv.org/abs/2011.14381, on
+``MultiObjectRearrange`` with torchrl's ``SACLoss``, ``SoftUpdate``, ``ProbabilisticActor`` /
+``TanhNormal`` and collectors, and the pieces of ``torchrl_oc.smorl``:
+
+================  ====================================================================
+``--policy``      what is trained
+================  ====================================================================
+``attention``     SMORL: goal-attention actor / twin critics over slots; each training
+                  episode (H steps) pursues one imagined goal slot, rewarded by eq. (7);
+                  replay relabelled 10 / 50 / 40 % original / imagined / future-matched
+``flat``          the SAC + HER baseline: MLPs on the concatenated state vector and the
+                  full goal, 50-step episodes, HER (future, 80 %), reward ``-sum_k d_k``
+================  ====================================================================
+
+``--representation gt`` gives the slots from the simulator (``GroundTruthSlots``);
+``--representation slots --encoder PATH`` encodes the rendered images with a pre-trained slot
+model (``SlotEncoderTransform.from_checkpoint``).
+
+The loop, per iteration: collect one episode per env, store it, take ``--utd`` SAC updates per
+collected env step (after ``--warmup-steps`` random steps), each followed by a soft target
+update; every ``--eval-every`` env steps evaluate: ``attention`` by composition
+(``SubgoalComposer``: the goal's sub-goals one at a time, H steps each, skipping solved ones),
+``flat`` with the full goal, both for ``(2 (N + 1) - 1) H`` steps; write ``progress.csv``
+(average final object distance, the passive policy's, success) and ``progress.png``.
+
+Usage::
+
+    python examples/smorl.py --n-objects 3 --steps 60000 --logdir runs/smorl/gt_attention_3obj/seed0
+    python examples/smorl.py ... --resume      # continue a killed run from its last checkpoint
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import math
+import time
+from pathlib import Path
+
+import torch
+from tensordict.nn import NormalParamExtractor, TensorDictModule
+from torch import nn
+from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.data import LazyTensorStorage
+from torchrl.envs import ExplorationType, FlattenObservation, TransformedEnv, set_exploration_type
+from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.objectives import SACLoss, SoftUpdate
+from tqdm.auto import tqdm
+
+from torchrl_oc.data import HERReplayBuffer
+from torchrl_oc.envs import make_env
+from torchrl_oc.modules import (
+    GoalConditionedMLP,
+    RunningNormalizer,
+    SlotGoalCritic,
+    make_slot_goal_sac_actor,
+)
+from torchrl_oc.smorl import (
+    GoalSpaceDensity,
+    MatchingReward,
+    SMORLRelabeler,
+    SMORLReplayBuffer,
+    SubgoalComposer,
+    make_slot_transform,
+    make_smorl_env,
+)
+from torchrl_oc.smorl.plot import plot_distance_runs
+from torchrl_oc.utils import ProgressLog
+from torchrl_oc.utils.run_dir import (
+    load_checkpoint,
+    parse_dataclass,
+    prepare_logdir,
+    save_checkpoint,
+)
+
+REPRESENTATIONS = ("gt", "slots")
+POLICIES = ("attention", "flat")
+MODES = ("rearrange", "push")
+COLUMNS = (
+    "env_steps",
+    "avg_final_distance",
+    "passive_distance",
+    "success_rate",
+    "updates",
+    "wall_time_s",
+    "episodes",
+    "env_steps_per_s",
+    "updates_per_s",
+    "eval_s",
+)
+# options that may differ between a run and its resumption
+RESUMABLE = {"steps", "resume", "checkpoint_every", "num_workers", "progress"}
+
+
+@dataclasses.dataclass
+class Config:
+    """SMORL / flat SAC settings; the defaults are sized for 2 CPU cores (REFERENCE.md §2)."""
+
+    representation: str = "gt"
+    """gt (simulator state) or slots (pre-trained slot encoder, --encoder)"""
+    encoder: str = ""
+    """slot model checkpoint for --representation slots"""
+    policy: str = "attention"
+    """attention (SMORL) or flat (SAC + HER on the state vector)"""
+    n_objects: int = 3
+    """pucks in training, 1 to 4"""
+    eval_n_objects: int = 0
+    """pucks in evaluation (0: as in training); attention policies only"""
+    mode: str = "rearrange"
+    """rearrange (random starts) or push (fixed starts)"""
+    steps: int = 60000
+    """training env steps, warm-up included"""
+    seed: int = 0
+    """seeds torch, the envs, the buffer and the goals"""
+    logdir: Path = Path("runs/smorl")
+    """where config.json, progress.csv, progress.png and checkpoint/ go"""
+    num_workers: int = 1
+    """envs, each in its own process when > 1 (MultiSyncCollector)"""
+    checkpoint_every: int = 10000
+    """env steps between checkpoints (0: only at the end)"""
+    resume: bool = False
+    """continue from logdir/checkpoint"""
+    eval_every: int = 5000
+    """env steps between evaluations"""
+    eval_episodes: int = 10
+    """test episodes per evaluation"""
+    warmup_steps: int = 2000
+    """random-action env steps before the first update"""
+    pretrain_steps: int = 2000
+    """random-action env steps whose slots fit the goal density and the input normalisation"""
+    utd: float = 0.5
+    """SAC updates per collected env step (the reference: 1)"""
+    batch_size: int = 256
+    """SAC batch size (the reference: 2048)"""
+    buffer_size: int = 200000
+    """replay capacity in transitions"""
+    lr: float = 1e-3
+    """actor, critic and entropy learning rate"""
+    gamma: float = 0.95
+    """discount"""
+    tau: float = 0.05
+    """target <- (1 - tau) target + tau online, after every update"""
+    horizon: int = 0
+    """H, steps per sub-goal (training episode, evaluation attempt); 0: 20 rearrange, 15 push"""
+    flat_episode_steps: int = 50
+    """training episode length of the flat baseline"""
+    num_heads: int = 3
+    """attention heads"""
+    head_dim: int = 16
+    """key / query size per head (the reference: 8 for 2 objects, 16 for 3-4)"""
+    learned_queries: int = 0
+    """input-independent attention queries"""
+    num_cells: int = 128
+    """MLP width of the attention networks"""
+    policy_depth: int = 2
+    """policy MLP hidden layers"""
+    q_depth: int = 3
+    """critic MLP hidden layers"""
+    flat_num_cells: int = 256
+    """MLP width of the flat networks (3 hidden layers)"""
+    relabel_original: float = 0.1
+    """share of replay samples keeping their goal"""
+    relabel_imagined: float = 0.5
+    """share given an imagined goal (same object, sampled position)"""
+    relabel_future: float = 0.4
+    """share given the goal object's future position (matched steps only)"""
+    her_ratio: float = 0.8
+    """flat: share of HER-relabelled samples (future strategy)"""
+    alpha: float = 1.2
+    """what-distance threshold of a match (eq. 7)"""
+    r_no_goal: float = -1.5
+    """reward when the goal object is not matched"""
+    solved_threshold: float = 0.05
+    """a sub-goal is solved within this distance (metres)"""
+    threads: int = 1
+    """torch intra-op threads"""
+    progress: bool = True
+    """show a tqdm bar"""
+
+
+def check_config(cfg: Config, parser) -> None:
+    for name, valid in (("representation", REPRESENTATIONS), ("policy", POLICIES), ("mode", MODES)):
+        if getattr(cfg, name) not in valid:
+            parser.error(
+                f"unknown --{name} {getattr(cfg, name)!r}; choose one of {', '.join(valid)}"
+            )
+    if not 1 <= cfg.n_objects <= 4:
+        parser.error(f"--n-objects must be in 1..4, got {cfg.n_objects}")
+    if not 0 <= cfg.eval_n_objects <= 4:
+        parser.error(
+            f"--eval-n-objects must be in 1..4 (0: as --n-objects), got {cfg.eval_n_objects}"
+        )
+    if cfg.policy == "flat" and cfg.eval_n_objects not in (0, cfg.n_objects):
+        parser.error(
+            "--eval-n-objects differs from --n-objects, but a flat policy reads a state vector "
+            "of fixed size: only --policy attention works with another number of objects"
+        )
+    if cfg.policy == "flat" and cfg.representation != "gt":
+        parser.error("--policy flat reads the simulator state: use it with --representation gt")
+    if cfg.representation == "slots" and not cfg.encoder:
+        parser.error("--representation slots needs --encoder PATH (a pre-trained slot model)")
+    for name in (
+        "steps",
+        "num_workers",
+        "eval_every",
+        "eval_episodes",
+        "batch_size",
+        "buffer_size",
+    ):
+        if getattr(cfg, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(cfg, name)}")
+    for name in (
+        "warmup_steps",
+        "pretrain_steps",
+        "checkpoint_every",
+        "horizon",
+        "learned_queries",
+    ):
+        if getattr(cfg, name) < 0:
+            parser.error(f"--{name.replace('_', '-')} must be >= 0, got {getattr(cfg, name)}")
+    if cfg.pretrain_steps < 2:
+        parser.error("--pretrain-steps must be >= 2 (the goal density needs data)")
+    if not cfg.utd > 0:
+        parser.error(f"--utd must be > 0, got {cfg.utd}")
+    shares = (cfg.relabel_original, cfg.relabel_imagined, cfg.relabel_future)
+    if min(shares) < 0 or abs(sum(shares) - 1) > 1e-6:
+        parser.error(
+            f"--relabel-original/-imagined/-future must be >= 0 and sum to 1, got {shares}"
+        )
+
+
+def parse_config(argv: list[str] | None = None) -> Config:
+    return parse_dataclass(Config, argv, description=__doc__.splitlines()[0], check=check_config)
+
+
+def horizon(cfg: Config) -> int:
+    return cfg.horizon or (20 if cfg.mode == "rearrange" else 15)
+
+
+def episode_steps(cfg: Config) -> int:
+    """Training episode length: one sub-goal (attention) or ``--flat-episode-steps``."""
+    return horizon(cfg) if cfg.policy == "attention" else cfg.flat_episode_steps
+
+
+def eval_steps(cfg: Config, n_objects: int) -> int:
+    return (2 * (n_objects + 1) - 1) * horizon(cfg)
+
+
+def make_flat_env(cfg: Config, n_objects: int, max_episode_steps: int):
+    """MultiObjectRearrange with the per-object goals flattened to vectors (flat SAC + HER)."""
+    base = make_env(
+        "MultiObjectRearrange",
+        n_objects=n_objects,
+        mode=cfg.mode,
+        action_mode="xy",
+        max_episode_steps=max_episode_steps,
+    )
+    return TransformedEnv(
+        base, FlattenObservation(-2, -1, in_keys=["achieved_goal", "desired_goal"])
+    )
+
+
+def dense_goal_reward(td):
+    """``-sum_k ||achieved_k - goal_k||`` of relabelled flat samples (the env's ``"sum"`` reward)."""
+    diff = td.get(("next", "achieved_goal")) - td.get("desired_goal")
+    return -torch.linalg.vector_norm(diff.unflatten(-1, (-1, 2)), dim=-1).sum(-1, keepdim=True)
+
+
+def random_rollout(env, steps: int, seed: int):
+    """``steps`` uniformly random actions (auto-reset), seeded: the pre-training data."""
+    env.set_seed(seed)
+    gen = torch.Generator().manual_seed(seed)
+    low, high = env.action_spec.space.low, env.action_spec.space.high
+
+    def policy(td):
+        u = torch.rand(env.action_spec.shape, generator=gen)
+        return td.set("action", low + (high - low) * u)
+
+    return env.rollout(steps, policy, break_when_any_done=False)
+
+
+class FlatGaussianHead(nn.Module):
+    """``GoalConditionedMLP`` -> ``(loc, scale)`` for a ``TanhNormal`` policy."""
+
+    def __init__(self, mlp: GoalConditionedMLP) -> None:
+        super().__init__()
+        self.mlp, self.extract = mlp, NormalParamExtractor()
+
+    def forward(self, observation, goal):
+        return self.extract(self.mlp(observation, goal))
+
+
+class Agent:
+    """Everything that learns, built from the config: networks, SAC loss, buffer, goal space."""
+
+    def __init__(self, cfg: Config, pretrain) -> None:
+        self.cfg = cfg
+        self.reward = MatchingReward(
+            alpha=cfg.alpha, r_no_goal=cfg.r_no_goal, solved_threshold=cfg.solved_threshold
+        )
+        capacity = cfg.buffer_size
+        rb_generator = torch.Generator().manual_seed(cfg.seed)
+        action_spec = pretrain["action_spec"]
+        act_dim = action_spec.shape[-1]
+        if cfg.policy == "attention":
+            slots = pretrain["slots"]
+            self.density = GoalSpaceDensity(2).fit(
+                slots["where"], slots["present"], generator=torch.Generator().manual_seed(cfg.seed)
+            )
+            what_dim = slots["what"].shape[-1]
+            mean, std = self.density.mean_std()
+            kwargs = dict(
+                num_heads=cfg.num_heads,
+                head_dim=cfg.head_dim,
+                num_learned_queries=cfg.learned_queries,
+                num_cells=cfg.num_cells,
+                in_loc=torch.cat([torch.zeros(what_dim), mean]),
+                in_scale=torch.cat([torch.ones(what_dim), std]),
+            )
+            slot_dim = what_dim + 2
+            self.actor = make_slot_goal_sac_actor(
+                slot_dim, action_spec, depth=cfg.policy_depth, **kwargs
+            )
+            qvalue = SlotGoalCritic(slot_dim, act_dim, depth=cfg.q_depth, **kwargs)
+            relabeler = SMORLRelabeler(
+                self.reward,
+                self.density,
+                proportions=(cfg.relabel_original, cfg.relabel_imagined, cfg.relabel_future),
+                max_episode_steps=episode_steps(cfg),
+            )
+            self.rb = SMORLReplayBuffer(
+                relabeler,
+                storage=LazyTensorStorage(capacity),
+                batch_size=cfg.batch_size,
+                generator=rb_generator,
+            )
+        else:
+            self.density = None
+            data = pretrain["data"]
+            obs_norm = RunningNormalizer(data["observation"].shape[-1])
+            goal_norm = RunningNormalizer(data["desired_goal"].shape[-1])
+            obs_norm.update(data["observation"])  # fitted once, then fixed
+            goal_norm.update(torch.cat([data["desired_goal"], data["next", "achieved_goal"]]))
+            mlp = dict(num_cells=cfg.flat_num_cells, depth=3)
+            head = FlatGaussianHead(GoalConditionedMLP(obs_norm, goal_norm, 2 * act_dim, **mlp))
+            self.actor = ProbabilisticActor(
+                TensorDictModule(
+                    head, in_keys=["observation", "desired_goal"], out_keys=["loc", "scale"]
+                ),
+                in_keys=["loc", "scale"],
+                spec=action_spec,
+                distribution_class=TanhNormal,
+                distribution_kwargs={
+                    "low": action_spec.space.low,
+                    "high": action_spec.space.high,
+                },
+                return_log_prob=True,
+            )
+            qvalue = ValueOperator(
+                GoalConditionedMLP(obs_norm, goal_norm, 1, action_dim=act_dim, **mlp),
+                in_keys=["observation", "desired_goal", "action"],
+            )
+            self.rb = HERReplayBuffer(
+                dense_goal_reward,
+                her_ratio=cfg.her_ratio,
+                storage=LazyTensorStorage(capacity),
+                batch_size=cfg.batch_size,
+                generator=rb_generator,
+            )
+        self.loss = SACLoss(
+            self.actor,
+            qvalue,
+            num_qvalue_nets=2,
+            loss_function="l2",
+            delay_qvalue=True,
+            target_entropy="auto",
+            action_spec=action_spec,
+        )
+        self.loss.make_value_estimator(gamma=cfg.gamma)
+        self.target_updater = SoftUpdate(self.loss, tau=cfg.tau)
+        self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=cfg.lr)
+        # goals of the training envs: seeded in the main process (workers use their global RNG)
+        self.goal_generator = torch.Generator() if cfg.num_workers == 1 else None
+
+    def update(self, n: int) -> dict[str, float]:
+        """``n`` SAC updates on relabelled batches, each followed by a soft target update."""
+        stats = torch.zeros(4)
+        for _ in range(n):
+            out = self.loss(self.rb.sample())
+            loss = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            self.optimizer.step()
+            self.target_updater.step()
+            stats += torch.stack(
+                [out["loss_actor"], out["loss_qvalue"], out["alpha"], out["entropy"]]
+            ).detach()
+        stats /= max(n, 1)
+        return dict(zip(("loss_actor", "loss_q", "alpha", "entropy"), stats.tolist()))
+
+    def state_dict(self) -> dict:
+        return {
+            "loss": self.loss.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "rb_rng": self.rb._rng.get_state(),
+            "density": None if self.density is None else self.density.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.loss.load_state_dict(state["loss"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.rb._rng.set_state(state["rb_rng"])
+        if self.density is not None:
+            self.density.load_state_dict(state["density"])
+
+
+def pretrain_data(cfg: Config) -> dict:
+    """Random-action rollouts: slots for the goal density (attention), states for the normalisers."""
+    seed = cfg.seed + 17
+    if cfg.policy == "attention":
+        env = make_smorl_env(
+            cfg.n_objects,
+            mode=cfg.mode,
+            representation=cfg.representation,
+            encoder=cfg.encoder or None,
+            max_episode_steps=horizon(cfg),
+        )
+        td = random_rollout(env, cfg.pretrain_steps, seed)
+        out = {"slots": td["next", "slots"].select("what", "where", "present")}
+    else:
+        env = make_flat_env(cfg, cfg.n_objects, cfg.flat_episode_steps)
+        td = random_rollout(env, cfg.pretrain_steps, seed)
+        out = {"data": td}
+    out["action_spec"] = env.action_spec.clone()
+    env.close()
+    return out
+
+
+def train_env_factory(cfg: Config, agent: Agent):
+    """A picklable env constructor (multi-process collectors spawn their workers)."""
+    if cfg.policy == "flat":
+        return functools.partial(make_flat_env, cfg, cfg.n_objects, cfg.flat_episode_steps)
+    return functools.partial(
+        make_smorl_env,
+        cfg.n_objects,
+        mode=cfg.mode,
+        representation=cfg.representation,
+        encoder=cfg.encoder or None,
+        max_episode_steps=horizon(cfg),
+        density=agent.density,
+        reward=MatchingReward(
+            alpha=cfg.alpha, r_no_goal=cfg.r_no_goal, slots_key="slots", goal_key="goal"
+        ),
+        generator=agent.goal_generator,
+    )
+
+
+def make_collector(cfg: Config, agent: Agent, env_steps_done: int):
+    steps = episode_steps(cfg)
+    per_batch = steps * cfg.num_workers
+    remaining = max(cfg.steps - env_steps_done, 0)
+    kwargs = dict(
+        frames_per_batch=per_batch,
+        total_frames=math.ceil(remaining / per_batch) * per_batch,
+        init_random_frames=max(0, cfg.warmup_steps - env_steps_done),
+        reset_at_each_iter=True,
+        auto_register_policy_transforms=False,
+    )
+    factory = train_env_factory(cfg, agent)
+    if cfg.num_workers == 1:
+        return Collector(factory(), agent.actor, **kwargs)
+    return MultiSyncCollector(
+        [factory] * cfg.num_workers, agent.actor, cat_results="stack", **kwargs
+    )
+
+
+class Evaluator:
+    """Composition (attention) or full-goal (flat) test episodes on ``--eval-n-objects`` pucks."""
+
+    def __init__(self, cfg: Config, agent: Agent) -> None:
+        self.cfg, self.agent = cfg, agent
+        n = cfg.eval_n_objects or cfg.n_objects
+        self.max_steps = eval_steps(cfg, n)
+        self.generator = torch.Generator()
+        if cfg.policy == "attention":
+            self.env = make_smorl_env(
+                n,
+                mode=cfg.mode,
+                representation=cfg.representation,
+                encoder=cfg.encoder or None,
+                max_episode_steps=self.max_steps,
+            )
+            slots = self.env.transform[0]
+            if cfg.representation == "gt":
+                goal_slots_fn = slots.goal_slots
+            else:  # the goal image through the encoder
+                goal_slots_fn = functools.partial(_encode_goal_image, slots)
+            self.composer = SubgoalComposer(
+                self.env,
+                agent.actor,
+                goal_slots_fn,
+                reward=agent.reward,
+                horizon=horizon(cfg),
+                max_steps=self.max_steps,
+                generator=self.generator,
+            )
+        else:
+            self.env = make_flat_env(cfg, n, self.max_steps)
+
+    def __call__(self, env_steps: int) -> dict[str, float]:
+        seed = self.cfg.seed + 10**6 + env_steps  # the same episodes after a resume
+        self.env.set_seed(seed)
+        self.generator.manual_seed(seed)
+        if self.cfg.policy == "attention":
+            return self.composer.evaluate(self.cfg.eval_episodes)
+        final, initial, success = [], [], []
+        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+            for _ in range(self.cfg.eval_episodes):
+                td = self.env.rollout(self.max_steps, self.agent.actor)
+                initial.append(td["object_distance"][0].mean())
+                final.append(td["next", "object_distance"][-1].mean())
+                success.append(td["next", "is_success"][-1].float().all().float())
+        return {
+            "avg_final_distance": float(torch.stack(final).mean()),
+            "passive_distance": float(torch.stack(initial).mean()),
+            "success_rate": float(torch.stack(success).mean()),
+        }
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def _encode_goal_image(slot_transform, td):
+    """The goal image's slots: the slot encoder on ``"goal_pixels"`` (visual SMORL)."""
+    goal = td.select("goal_pixels").rename_key_("goal_pixels", "pixels")
+    return slot_transform(goal).get("slots")
+
+
+def main(argv: list[str] | None = None) -> dict:
+    cfg = parse_config(argv)
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    if cfg.representation == "slots":
+        make_slot_transform("slots", cfg.encoder)  # a clear error before anything is written
+    prepare_logdir(cfg, cfg.logdir, cfg.resume, RESUMABLE)
+    agent = Agent(cfg, pretrain_data(cfg))
+    evaluator = Evaluator(cfg, agent)
+    run = {"env_steps": 0, "episodes": 0, "updates": 0, "update_credit": 0.0, "rows": []}
+    run.update(wall_time_s=0.0, collect_s=0.0, update_s=0.0, eval_s=0.0)
+    checkpoint = cfg.logdir / "checkpoint"
+    state = torch.load(checkpoint / "state.pt", weights_only=False) if cfg.resume else None
+    if state is not None:
+        run = state["run"]
+    collector = make_collector(cfg, agent, run["env_steps"])
+    if state is not None:  # after building the collector, which may draw random numbers
+        agent.load_state_dict(load_checkpoint(checkpoint, {"replay_buffer": agent.rb})["agent"])
+
+    def reseed() -> None:  # at the start and at every checkpoint, as a resumed run does
+        collector.set_seed(cfg.seed + 1000 * run["episodes"])
+        if agent.goal_generator is not None:
+            agent.goal_generator.manual_seed(cfg.seed + 1000 * run["episodes"] + 1)
+
+    reseed()
+    log = ProgressLog(cfg.logdir / "progress.csv", COLUMNS, rows=run["rows"])
+    start = time.perf_counter() - run["wall_time_s"]
+    name = f"{cfg.representation}_{cfg.policy}_{cfg.n_objects}obj"
+    bar = tqdm(total=cfg.steps, initial=run["env_steps"], disable=not cfg.progress, desc=name)
+    stats: dict = {}
+    t_collect = time.perf_counter()
+    for batch in collector:
+        frames = batch.numel()
+        agent.rb.extend(batch)
+        run["collect_s"] += time.perf_counter() - t_collect
+        run["env_steps"] += frames
+        run["episodes"] += int(batch["next", "done"].sum())
+        if run["env_steps"] > cfg.warmup_steps:
+            run["update_credit"] += cfg.utd * frames
+            n_updates = int(run["update_credit"])
+            run["update_credit"] -= n_updates
+            t0 = time.perf_counter()
+            stats = agent.update(n_updates)
+            run["update_s"] += time.perf_counter() - t0
+            run["updates"] += n_updates
+            if cfg.num_workers > 1:
+                collector.update_policy_weights_()
+        bar.update(frames)
+        done = run["env_steps"] >= cfg.steps
+        if run["env_steps"] % cfg.eval_every < frames or done:
+            t0 = time.perf_counter()
+            ev = evaluator(run["env_steps"])
+            run["eval_s"] += time.perf_counter() - t0
+            run["wall_time_s"] = time.perf_counter() - start
+            log.append(
+                {
+                    **run,
+                    **ev,
+                    "env_steps_per_s": run["env_steps"] / max(run["collect_s"], 1e-9),
+                    "updates_per_s": run["updates"] / max(run["update_s"], 1e-9),
+                }
+            )
+            run["rows"] = log.rows
+            plot_distance_runs([cfg.logdir], cfg.logdir / "progress.png", title=name)
+            bar.set_postfix(
+                dist=f"{ev['avg_final_distance']:.3f}",
+                passive=f"{ev['passive_distance']:.3f}",
+                **{k: f"{v:.3f}" for k, v in stats.items()},
+            )
+        if (cfg.checkpoint_every and run["env_steps"] % cfg.checkpoint_every < frames) or done:
+            run["wall_time_s"] = time.perf_counter() - start
+            save_checkpoint(
+                checkpoint, {"replay_buffer": agent.rb}, {"agent": agent.state_dict(), "run": run}
+            )
+            reseed()
+        if done:
+            break
+        t_collect = time.perf_counter()
+    bar.close()
+    collector.shutdown()
+    evaluator.close()
+    summary = {k: v for k, v in run.items() if k != "rows"}
+    summary["last"] = run["rows"][-1] if run["rows"] else None
+    (cfg.logdir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,136 @@
+"""Smoke runs of examples/smorl.py: each mode, exact resume, and the bad-input errors."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from torchrl_oc.utils import ProgressLog
+
+_PATH = Path(__file__).resolve().parents[2] / "examples" / "smorl.py"
+_spec = importlib.util.spec_from_file_location("smorl_example", _PATH)
+example = importlib.util.module_from_spec(_spec)
+sys.modules["smorl_example"] = example  # dataclasses look the module up
+_spec.loader.exec_module(example)
+
+# small but complete: pre-training fit, warm-up, updates with relabelling, evaluations, checkpoint
+SMALL = [
+    "--n-objects", "1", "--warmup-steps", "40", "--pretrain-steps", "100", "--eval-every", "40",
+    "--eval-episodes", "1", "--utd", "0.25", "--batch-size", "16", "--buffer-size", "1000",
+    "--horizon", "10", "--flat-episode-steps", "20", "--num-cells", "32", "--flat-num-cells", "32",
+    "--head-dim", "4", "--no-progress",
+]  # fmt: skip
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    threads = torch.get_num_threads()
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.mark.parametrize(
+    "extra",
+    [
+        ["--policy", "attention"],
+        [
+            "--policy",
+            "attention",
+            "--mode",
+            "push",
+            "--eval-n-objects",
+            "2",
+            "--learned-queries",
+            "1",
+        ],
+        ["--policy", "flat"],
+    ],
+    ids=["attention", "attention-push-ood", "flat"],
+)
+def test_smoke_run_of_each_mode(extra, tmp_path):
+    logdir = tmp_path / "run"
+    summary = example.main([*SMALL, *extra, "--steps", "80", "--logdir", str(logdir)])
+    assert summary["env_steps"] == 80
+    assert summary["updates"] == (80 - 40) // 4
+    rows = ProgressLog.read(logdir / "progress.csv")
+    assert [r["env_steps"] for r in rows] == [40, 80]
+    assert list(rows[0])[:6] == [
+        "env_steps", "avg_final_distance", "passive_distance", "success_rate", "updates",
+        "wall_time_s",
+    ]  # fmt: skip
+    assert all(0 <= r["success_rate"] <= 1 and r["passive_distance"] > 0 for r in rows)
+    assert all(r["avg_final_distance"] >= 0 for r in rows)
+    for name in ("progress.png", "config.json", "command.txt", "summary.json"):
+        assert (logdir / name).exists()
+    assert (logdir / "checkpoint" / "state.pt").exists()
+
+
+def _final_state(logdir: Path):
+    state = torch.load(logdir / "checkpoint" / "state.pt", weights_only=False)
+    return state["agent"]["loss"], state["run"]
+
+
+@pytest.mark.parametrize("policy", ["attention", "flat"])
+def test_resume_continues_exactly(policy, tmp_path):
+    args = [*SMALL, "--policy", policy, "--checkpoint-every", "40"]
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    example.main([*args, "--steps", "120", "--logdir", str(straight)])
+    example.main([*args, "--steps", "80", "--logdir", str(split)])  # "killed" after 80
+    example.main([*args, "--steps", "120", "--logdir", str(split), "--resume"])
+    (loss_a, run_a), (loss_b, run_b) = _final_state(straight), _final_state(split)
+    for key in loss_a:
+        assert torch.equal(loss_a[key], loss_b[key]), key  # same batches, goals and actions
+    assert run_a["env_steps"] == run_b["env_steps"] == 120
+    assert run_a["updates"] == run_b["updates"]
+
+    def evaluations(run):  # what was measured, not when
+        keep = ("env_steps", "avg_final_distance", "passive_distance", "success_rate", "updates")
+        return [{k: repr(row[k]) for k in keep} for row in run["rows"]]
+
+    assert evaluations(run_a) == evaluations(run_b)
+
+
+def test_bad_input_is_refused_before_anything_is_written(tmp_path):
+    for argv in (
+        ["--policy", "nope"],
+        ["--representation", "pixels"],
+        ["--n-objects", "5"],
+        ["--policy", "flat", "--eval-n-objects", "2"],
+        ["--representation", "slots"],  # no --encoder
+        ["--relabel-original", "0.5"],  # shares no longer sum to 1
+        ["--utd", "0"],
+    ):
+        with pytest.raises(SystemExit):
+            example.parse_config(argv)
+    with pytest.raises(ValueError, match="does not exist"):
+        example.main(
+            ["--representation", "slots", "--encoder", str(tmp_path / "missing.pt"), "--logdir",
+             str(tmp_path / "never")]
+        )  # fmt: skip
+    assert not (tmp_path / "never").exists()
+    logdir = tmp_path / "run"
+    example.main([*SMALL, "--steps", "40", "--logdir", str(logdir)])
+    before = (logdir / "progress.csv").read_text()
+    with pytest.raises(SystemExit, match="holds a run of another config.*policy"):
+        example.main(
+            [*SMALL, "--policy", "flat", "--steps", "80", "--logdir", str(logdir), "--resume"]
+        )
+    with pytest.raises(SystemExit, match="already holds a run"):
+        example.main([*SMALL, "--steps", "40", "--logdir", str(logdir)])
+    with pytest.raises(SystemExit, match="no checkpoint"):
+        example.main([*SMALL, "--steps", "40", "--logdir", str(tmp_path / "new"), "--resume"])
+    assert (logdir / "progress.csv").read_text() == before
+    assert json.loads((logdir / "config.json").read_text())["policy"] == "attention"
+
+
+@pytest.mark.slow  # spawning two worker processes takes ~1 min on the shared 2 cores
+def test_several_workers(tmp_path):
+    logdir = tmp_path / "workers"
+    summary = example.main([*SMALL, "--steps", "80", "--num-workers", "2", "--logdir", str(logdir)])
+    assert summary["env_steps"] == 80 and summary["episodes"] == 8
+    assert [r["env_steps"] for r in ProgressLog.read(logdir / "progress.csv")] == [40, 80]
