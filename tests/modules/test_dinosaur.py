@@ -44,6 +44,15 @@ def test_shapes_and_masks_sum_to_one(batch):
     torch.testing.assert_close(out.masks.sum(-3), torch.ones(*batch, 4, 4))
 
 
+def test_group_skips_the_decoder():
+    model = _model()
+    x, init = torch.rand(2, 3, 32, 32), torch.randn(2, 4, 16)
+    slots, attention = model.group(x, init)
+    out = model(x, init)
+    torch.testing.assert_close(slots, out.slots)
+    torch.testing.assert_close(attention, out.attention)
+
+
 def test_trains_by_feature_reconstruction_with_the_vit_frozen(frames):
     model = _model()
     vit_before = {k: v.clone() for k, v in model.extractor.state_dict().items()}

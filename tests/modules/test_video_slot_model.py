@@ -63,6 +63,9 @@ def test_forward_video_is_the_frame_recurrence(video, predictor):
         torch.testing.assert_close(out.slots[:, t], step.slots)
         torch.testing.assert_close(out.similarity_logits[:, t], step.similarity_logits)
         slots = model.predict_slots(step.slots)
+    grouped, attention = model.group(video[:, 0], init)  # the transform's decoder-free path
+    torch.testing.assert_close(grouped, out.slots[:, 0])
+    torch.testing.assert_close(attention, out.attention[:, 0])
     if not predictor:
         torch.testing.assert_close(model.predict_slots(init), init)
     else:

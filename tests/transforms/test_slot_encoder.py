@@ -130,6 +130,21 @@ class TestAlone:
         high = SlotEncoderTransform(model, present_threshold=float(area.max()) + 1e-3)
         assert not high.encode(frames)["present"].any()
 
+    def test_attention_masks(self, frames):
+        model = _model()
+        transform = SlotEncoderTransform(model, mask_source="attention")
+        out = transform.encode(frames)
+        _check_slots(out, (6,), mask_size=(8, 8))  # the 8x8 feature map of strides (2, 2, 1, 1)
+        pixels = frames.permute(0, 3, 1, 2).float() / 255
+        reference = model(pixels, transform._initial_slots(6))
+        torch.testing.assert_close(out["mask"], reference.attention)
+        torch.testing.assert_close(out["embedding"], reference.slots)
+        torch.testing.assert_close(out["what"], slot_what(reference.attention, pixels))
+        env = TransformedEnv(_env(), SlotEncoderTransform(model, mask_source="attention"))
+        check_env_specs(env, seed=0)
+        assert env.observation_spec["slots", "mask"].shape == (K, 8, 8)
+        env.close()
+
     def test_number_of_slots_and_keys_are_configurable(self, frames):
         transform = SlotEncoderTransform(
             _model(), in_keys=[("obs", "image")], out_keys=[("obs", "objects")], num_slots=6

@@ -192,6 +192,17 @@ class Dinosaur(nn.Module):
         }
         return model
 
+    def group(
+        self, pixels: torch.Tensor, slots: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Slots and Slot Attention's attention ``[*B, K, h, w]``, without decoding.
+
+        The cheap path of :class:`~torchrl_oc.transforms.SlotEncoderTransform` with
+        ``mask_source="attention"``.
+        """
+        slots, attention = self.slot_attention(self.projection(self.extractor(pixels)), slots)
+        return slots, attention.reshape(*attention.shape[:-1], *self.extractor.grid_size)
+
     def forward(
         self,
         pixels: torch.Tensor,

@@ -203,6 +203,17 @@ class VideoSlotModel(nn.Module):
         batch, k, d = slots.shape[:-2], slots.shape[-2], slots.shape[-1]
         return self.predictor(slots.reshape(-1, k, d)).reshape(*batch, k, d)
 
+    def group(
+        self, pixels: torch.Tensor, slots: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Slots and Slot Attention's attention ``[*B, K, h, w]``, without decoding.
+
+        The cheap path of :class:`~torchrl_oc.transforms.SlotEncoderTransform` with
+        ``mask_source="attention"``.
+        """
+        slots, attention = self.slot_attention(self.projection(self.extractor(pixels)), slots)
+        return slots, attention.reshape(*attention.shape[:-1], *self.extractor.grid_size)
+
     def forward(
         self,
         pixels: torch.Tensor,

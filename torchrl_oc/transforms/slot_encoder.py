@@ -186,6 +186,11 @@ class SlotEncoderTransform(Transform):
         seed (int): seed of the fixed initial slots. Defaults to 0.
         channels_last (bool, optional): the layout of the images; ``None`` (default) detects it
             from the shape (``[..., H, W, C]`` or ``[..., C, H, W]``) and raises if both fit.
+        mask_source (str): ``"decoder"`` (default): the decoder's alpha masks;
+            ``"attention"``: Slot Attention's last attention on the feature map, which skips
+            the decoder when the model has a ``group(pixels, slots) -> (slots, attention)``
+            method (much faster: the decoder dominates the cost of a pixel model) and otherwise
+            reads ``.attention`` of the model's output.
         present_threshold (float): a slot is ``present`` when its mask covers at least this
             fraction of the image (the mean of its mask). Defaults to 0.002 (8 pixels of 64x64;
             a 0.035 m puck of ``MultiObjectRearrange`` covers 0.007).
@@ -231,6 +236,7 @@ class SlotEncoderTransform(Transform):
         init: Literal["fixed", "random"] = "fixed",
         seed: int = 0,
         channels_last: bool | None = None,
+        mask_source: Literal["decoder", "attention"] = "decoder",
         present_threshold: float = 0.002,
         frozen: bool = True,
         check_range: bool = True,
@@ -261,6 +267,8 @@ class SlotEncoderTransform(Transform):
             )
         if init not in ("fixed", "random"):
             raise ValueError(f"init must be 'fixed' or 'random', got {init!r}.")
+        if mask_source not in ("decoder", "attention"):
+            raise ValueError(f"mask_source must be 'decoder' or 'attention', got {mask_source!r}.")
         if channels_last not in (None, True, False):
             raise ValueError(f"channels_last must be None, True or False, got {channels_last!r}.")
         if not (isinstance(present_threshold, (int, float)) and 0 <= present_threshold <= 1):
@@ -278,6 +286,7 @@ class SlotEncoderTransform(Transform):
         self.init = init
         self.seed = int(seed)
         self.channels_last = channels_last
+        self.mask_source = mask_source
         self.present_threshold = float(present_threshold)
         self.frozen = bool(frozen)
         self.check_range = bool(check_range)
@@ -291,11 +300,11 @@ class SlotEncoderTransform(Transform):
             probe = torch.zeros(
                 1, self.in_channels, *self.image_size, device=param.device, dtype=param.dtype
             )
-            out = model(probe, self._initial_slots(1))
-        masks, slots = getattr(out, "masks", None), getattr(out, "slots", None)
+            slots, masks = self._group(probe, self._initial_slots(1))
         if not (isinstance(masks, torch.Tensor) and isinstance(slots, torch.Tensor)):
+            what = ".attention" if mask_source == "attention" else ".masks"
             raise TypeError(
-                f"{name}(pixels, slots) must return an output with .masks and .slots tensors."
+                f"{name}(pixels, slots) must return an output with {what} and .slots tensors."
             )
         if masks.ndim != 4 or masks.shape[:2] != (1, self.num_slots) or slots.ndim != 3:
             raise TypeError(
@@ -356,6 +365,17 @@ class SlotEncoderTransform(Transform):
             slots = sa.sample_slots((), self.num_slots, generator=g)
             return slots.expand(m, *slots.shape)
         return sa.sample_slots((m,), self.num_slots)
+
+    def _group(self, x: torch.Tensor, init: torch.Tensor):
+        """``(slots, masks)`` of ``x`` ``[M, C, H, W]`` from the initial slots ``init``."""
+        if self.mask_source == "attention":
+            group = getattr(self.model, "group", None)
+            if callable(group):
+                return group(x, init)
+            out = self.model(x, init)
+            return getattr(out, "slots", None), getattr(out, "attention", None)
+        out = self.model(x, init)
+        return getattr(out, "slots", None), getattr(out, "masks", None)
 
     def _to_float_chw(self, key: NestedKey, pixels: torch.Tensor) -> torch.Tensor:
         """``[*B, H, W, C]`` or ``[*B, C, H, W]`` pixels -> ``[*B, C, H, W]`` floats in [0, 1]."""
@@ -437,8 +457,8 @@ class SlotEncoderTransform(Transform):
                 predict = getattr(self.model, "predict_slots", None)
                 if predict is not None:
                     init = predict(init)
-            out = self.model(x, init)
-            slots, masks = out.slots.float(), out.masks.float()
+            slots, masks = self._group(x, init)
+            slots, masks = slots.float(), masks.float()
             k = slots.shape[-2]
             present = masks.mean((-2, -1)) >= self.present_threshold
             td = TensorDict(
@@ -560,7 +580,8 @@ class SlotEncoderTransform(Transform):
     def extra_repr(self) -> str:
         return (
             f"model={type(self.model).__name__}, num_slots={self.num_slots}, "
-            f"recurrent={self.recurrent}, init={self.init!r}, frozen={self.frozen}"
+            f"recurrent={self.recurrent}, init={self.init!r}, mask_source={self.mask_source!r}, "
+            f"frozen={self.frozen}"
         )
 
 
