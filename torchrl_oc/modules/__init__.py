@@ -10,6 +10,7 @@ from torchrl_oc.modules.goal_attention import (
     make_slot_goal_sac_actor,
 )
 from torchrl_oc.modules.goal_networks import GoalConditionedMLP, RunningNormalizer
+from torchrl_oc.modules.mae import MaskedAutoencoder, MaskedAutoencoderOutput
 from torchrl_oc.modules.mlp_patch_decoder import MLPPatchDecoder
 from torchrl_oc.modules.slot_attention import SlotAttention
 from torchrl_oc.modules.slot_autoencoder import SlotAutoencoder, SlotAutoencoderOutput
@@ -36,6 +37,8 @@ __all__ = [
     "GoalConditionedAttention",
     "GoalConditionedMLP",
     "MLPPatchDecoder",
+    "MaskedAutoencoder",
+    "MaskedAutoencoderOutput",
     "RunningNormalizer",
     "SlotAttention",
     "SlotAutoencoder",
