@@ -1,0 +1,111 @@
+"""Collect the SMORL runs of examples/smorl.py into benchmarks/results/smorl/.
+
+The runs are long and live outside the repository (checkpoints stay out of git)::
+
+    python examples/smorl.py --n-objects 3 --logdir ~/torchrl_oc_runs/smorl/gt_attention_3obj/seed0
+    python benchmarks/smorl_results.py ~/torchrl_oc_runs/smorl
+
+For every run directory found (``<root>/<name>/seed<k>/`` with a ``progress.csv``) this copies
+``progress.csv``, ``progress.png``, ``config.json``, ``command.txt`` (and ``summary.json`` of a
+finished run) to ``benchmarks/results/smorl/<representation>_<policy>_<n>obj/seed<k>/`` (the
+folder name comes from the run's ``config.json``; ``_eval<m>obj`` is added when it was evaluated
+on another number of objects), draws one overlay PNG per number of training objects with the
+passive-policy lines (:func:`torchrl_oc.smorl.plot.plot_distance_runs`) and writes
+``benchmarks/results/smorl/summary.json``: per run the env steps reached (a run short of its
+``--steps`` is marked partial), the updates, the last and best average final distance, the
+passive distance, their ratio (the target: <= 0.5 for GT SMORL on 3 objects), the last success
+rate, env steps/s and updates/s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from pathlib import Path
+
+from torchrl_oc.smorl.plot import plot_distance_runs
+from torchrl_oc.utils import ProgressLog
+
+OUT = Path(__file__).resolve().parent / "results" / "smorl"
+FILES = ("progress.csv", "progress.png", "config.json", "command.txt", "summary.json")
+
+
+def run_name(config: dict) -> str:
+    name = f"{config['representation']}_{config['policy']}_{config['n_objects']}obj"
+    eval_n = int(config.get("eval_n_objects", 0))
+    if eval_n and eval_n != int(config["n_objects"]):
+        name += f"_eval{eval_n}obj"
+    return name
+
+
+def summarize(run_dir: Path) -> dict:
+    rows = ProgressLog.read(run_dir / "progress.csv")
+    config = json.loads((run_dir / "config.json").read_text())
+    target = int(config["steps"])
+    last = rows[-1] if rows else {}
+    steps = int(last.get("env_steps", 0))
+    passive = sum(r["passive_distance"] for r in rows) / len(rows) if rows else None
+    best = min((r["avg_final_distance"] for r in rows), default=None)
+    return {
+        "name": run_name(config),
+        "seed": int(config["seed"]),
+        "target_env_steps": target,
+        "env_steps": steps,
+        "partial": steps < target,
+        "updates": int(last.get("updates", 0)),
+        "batch_size": int(config["batch_size"]),
+        "utd": float(config["utd"]),
+        "eval_episodes": int(config["eval_episodes"]),
+        "last_avg_final_distance": last.get("avg_final_distance"),
+        "last_passive_distance": last.get("passive_distance"),
+        "last_ratio_to_passive": last["avg_final_distance"] / last["passive_distance"]
+        if rows
+        else None,
+        "best_avg_final_distance": best,
+        "mean_passive_distance": passive,
+        "last_success_rate": last.get("success_rate"),
+        "env_steps_per_s": last.get("env_steps_per_s"),
+        "updates_per_s": last.get("updates_per_s"),
+        "wall_time_s": last.get("wall_time_s"),
+        "command": (run_dir / "command.txt").read_text().strip()
+        if (run_dir / "command.txt").exists()
+        else None,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("root", type=Path, help="folder holding <name>/seed<k>/ runs")
+    parser.add_argument("--output", type=Path, default=OUT)
+    args = parser.parse_args()
+    runs = sorted(p.parent for p in args.root.glob("*/seed*/progress.csv"))
+    if not runs:
+        sys.exit(f"No runs (<name>/seed<k>/progress.csv) under {args.root}.")
+    summaries = []
+    by_objects: dict[str, list[Path]] = {}
+    for run in runs:
+        if not ProgressLog.read(run / "progress.csv"):
+            continue  # started, no evaluation yet
+        config = json.loads((run / "config.json").read_text())
+        dest = args.output / run_name(config) / run.name
+        dest.mkdir(parents=True, exist_ok=True)
+        for name in FILES:
+            if (run / name).exists():
+                shutil.copy2(run / name, dest / name)
+        summaries.append(summarize(dest))
+        n = config.get("eval_n_objects", "0")
+        n = config["n_objects"] if n in ("0", 0) else n
+        by_objects.setdefault(f"{config['mode']}_{n}obj", []).append(dest)
+    for key, dirs in by_objects.items():
+        plot_distance_runs(dirs, args.output / f"{key}_distance.png", title=f"{key}: evaluation")
+    result = {
+        "command": "python benchmarks/smorl_results.py " + " ".join(sys.argv[1:]),
+        "runs": summaries,
+    }
+    (args.output / "summary.json").write_text(json.dumps(result, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()

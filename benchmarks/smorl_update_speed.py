@@ -1,0 +1,106 @@
+"""Cost of one SAC update of examples/smorl.py: goal attention vs flat networks, by batch size.
+
+SMORL runs on these machines are bounded by SAC updates, not by env steps (REFERENCE.md §2). This
+builds the agent of ``examples/smorl.py`` (torchrl ``SACLoss`` with twin critics, ``SoftUpdate``
+after each update, one Adam over all parameters), fills its replay buffer with real
+``MultiObjectRearrange`` transitions (random actions, the training env: imagined goals and the
+matching reward for ``attention``, 50-step episodes for ``flat``), and times, per batch size,
+the full update (buffer sample with relabelling + loss + backward + Adam + target update) and
+the sample alone, on one thread::
+
+    python benchmarks/smorl_update_speed.py --n-objects 3 --batch-sizes 64 128 256 512
+
+Writes ``benchmarks/results/smorl_update_speed.json`` with the load average seen, since the
+machine's 2 cores are shared with other jobs (the figures are slower than on an idle machine).
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import importlib.util
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "benchmarks" / "results" / "smorl_update_speed.json"
+_spec = importlib.util.spec_from_file_location("smorl_example", ROOT / "examples" / "smorl.py")
+example = importlib.util.module_from_spec(_spec)
+sys.modules["smorl_example"] = example
+_spec.loader.exec_module(example)
+
+
+def fill(agent, cfg, steps: int) -> None:
+    env = example.train_env_factory(cfg, agent)()
+    env.set_seed(cfg.seed)
+    n = example.episode_steps(cfg)
+    with torch.no_grad():
+        for _ in range(max(1, steps // n)):
+            agent.rb.extend(env.rollout(n, agent.actor))
+    env.close()
+
+
+def timed(fn, repeats: int) -> float:
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    return (time.perf_counter() - t0) / repeats * 1e3
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n-objects", type=int, default=3)
+    parser.add_argument("--batch-sizes", type=int, nargs="+", default=[64, 128, 256, 512])
+    parser.add_argument("--policies", nargs="+", default=["attention", "flat"])
+    parser.add_argument("--fill-steps", type=int, default=2000)
+    parser.add_argument("--repeats", type=int, default=30)
+    parser.add_argument("--output", type=Path, default=OUT)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    results = []
+    for policy in args.policies:
+        base = ["--policy", policy, "--n-objects", str(args.n_objects), "--pretrain-steps", "500"]
+        cfg = example.parse_config([*base, "--batch-size", str(args.batch_sizes[0])])
+        agent = example.Agent(cfg, example.pretrain_data(cfg))
+        t0 = time.perf_counter()
+        fill(agent, cfg, args.fill_steps)
+        fill_s = time.perf_counter() - t0
+        n_params = sum(p.numel() for p in agent.loss.parameters())
+        for batch in args.batch_sizes:
+            agent.rb._batch_size = batch
+            agent.update(3)  # warm-up
+            load = os.getloadavg()[0]
+            update_ms = timed(functools.partial(agent.update, 1), args.repeats)
+            sample_ms = timed(agent.rb.sample, args.repeats)
+            row = {
+                "policy": policy,
+                "batch_size": batch,
+                "update_ms": round(update_ms, 2),
+                "sample_ms": round(sample_ms, 2),
+                "load_avg_1min": round(load, 2),
+                "loss_parameters": n_params,
+                "fill_env_steps_per_s": round(len(agent.rb) / fill_s, 1),
+            }
+            print(json.dumps(row), flush=True)
+            results.append(row)
+    out = {
+        "command": "python benchmarks/smorl_update_speed.py " + " ".join(sys.argv[1:]),
+        "machine": {"cpu_count": os.cpu_count(), "threads": 1, "python": platform.python_version()},
+        "torch": torch.__version__,
+        "n_objects": args.n_objects,
+        "note": "2 shared cores: other jobs ran at the same time (load_avg_1min); SAC update = "
+        "buffer sample + relabel + SACLoss forward/backward + Adam + SoftUpdate",
+        "results": results,
+    }
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.write_text(json.dumps(out, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
