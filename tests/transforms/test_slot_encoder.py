@@ -7,6 +7,7 @@ import functools
 import pytest
 import torch
 from tensordict import TensorDict
+from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs import (
     Compose,
@@ -289,6 +290,32 @@ class TestEnv:
             )
         finally:
             env.close()
+
+
+class TestCollector:
+    def test_collector_batches_carry_recurrent_slots(self, checkpoint):
+        base = SerialEnv(2, functools.partial(_env, max_episode_steps=2))
+        env = TransformedEnv(
+            base,
+            Compose(
+                SlotEncoderTransform.from_checkpoint(checkpoint, recurrent=True),
+                ExcludeTransform("goal_pixels"),
+            ),
+        )
+        collector = Collector(env, None, frames_per_batch=6, total_frames=12)
+        ref = SlotEncoderTransform.from_checkpoint(checkpoint)
+        try:
+            for batch in collector:
+                assert batch["next", "slots"].batch_size == (2, 3, K)
+                step = ref.encode(batch["next", "pixels"], batch["slots", "embedding"])
+                torch.testing.assert_close(batch["next", "slots", "embedding"], step["embedding"])
+                # the first step of every episode starts from fresh slots
+                first = batch["step_count"].squeeze(-1) == 0
+                assert first.any()
+                fresh = ref.encode(batch["pixels"][first])
+                torch.testing.assert_close(batch["slots", "embedding"][first], fresh["embedding"])
+        finally:
+            collector.shutdown()  # closes the env too
 
 
 class TestRecurrent:
