@@ -292,6 +292,27 @@ class TestRendering:
         assert not torch.equal(steps[-1]["pixels"], td["pixels"])  # the arm moved
         env.close()
 
+    def test_camera_zoom_magnifies_around_the_view_centre(self):
+        zoom = 1.25
+        env = MultiObjectRearrangeEnv(
+            2, from_pixels=True, segmentation=True, goal_pixels=False, camera_zoom=zoom
+        )
+        env.set_seed(0)
+        td = env.reset()
+        seg = td["segmentation"].numpy()
+        for k, xy in enumerate(td["achieved_goal"].numpy()):
+            rows, cols = np.nonzero(seg == k + 1)
+            # the point at the view centre stays put, distances from it grow by zoom
+            rel = (xy - TOP_VIEW_CENTER) / (TOP_VIEW_EXTENT / zoom) + 0.5
+            np.testing.assert_allclose([rows.mean(), cols.mean()], rel * 64 - 0.5, atol=1.0)
+            area = np.pi * (PUCK_RADIUS / TOP_VIEW_EXTENT * zoom * 64) ** 2
+            assert 0.7 * area < rows.size < 1.3 * area
+        env.close()
+        perspective = MultiObjectRearrangeEnv(2, camera="top_perspective", camera_zoom=2.0)
+        model = perspective.sim.model
+        fovy = model.cam_fovy[model.camera("top_perspective").id]
+        np.testing.assert_allclose(np.tan(np.deg2rad(fovy) / 2), np.tan(np.deg2rad(22.5)) / 2)
+
     def test_goal_hides_arm(self, pixel_env):
         td = pixel_env.reset()
         assert (td["segmentation"] == 4).any()
@@ -433,6 +454,8 @@ class TestBadArgs:
             MultiObjectRearrangeEnv(2, control_labels=True, control_tol=-1.0)
         with pytest.raises(ValueError, match="control_gate_distance"):
             MultiObjectRearrangeEnv(2, control_labels=True, control_gate_distance=0.0)
+        with pytest.raises(ValueError, match="camera_zoom must be > 0"):
+            MultiObjectRearrangeEnv(2, camera_zoom=0.0)
 
     @pytest.mark.parametrize(
         "kwargs, match",

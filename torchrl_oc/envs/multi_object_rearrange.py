@@ -139,6 +139,11 @@ class MultiObjectRearrangeEnv(EnvBase):
             With ``segmentation`` also writes ``goal_segmentation_key``.
         image_size: ``int`` or ``(height, width)`` of the images. Default 64.
         camera: ``"top"`` (orthographic, the whole table) or ``"top_perspective"``.
+        camera_zoom: magnification of both cameras, > 0 (default 1: ``"top"`` sees a 0.74 m
+            square). ``"top"`` then sees a ``0.74 / camera_zoom`` m square around the same
+            centre and ``"top_perspective"`` gets ``tan(fovy / 2)`` divided by it. 1.25 still
+            shows the whole object area (x 1.15-1.45, y 0.5-1.0) and makes a puck 1.6x as
+            many pixels (for slot encoders, which find small objects hard).
         goal_hide_arm: render the goal image with the robot moved out of view (default) or
             where it is at the start.
         max_episode_steps: truncation horizon; ``None`` gives ``(2 (n_objects + 1) - 1) * H``
@@ -212,6 +217,7 @@ class MultiObjectRearrangeEnv(EnvBase):
         goal_pixels: bool | None = None,
         image_size: int | tuple[int, int] = 64,
         camera: Literal["top", "top_perspective"] = "top",
+        camera_zoom: float = 1.0,
         goal_hide_arm: bool = True,
         max_episode_steps: int | None = None,
         reward_type: Literal["sum", "mean", "sparse"] = "sum",
@@ -264,6 +270,7 @@ class MultiObjectRearrangeEnv(EnvBase):
             "min_goal_distance", min_goal_distance, non_negative=True, unit="(metres)"
         )
         action_scale = check_number("action_scale", action_scale, positive=True, unit="(metres)")
+        camera_zoom = check_number("camera_zoom", camera_zoom, positive=True, unit="(a factor)")
         object_range = self._check_object_range(object_range)
         control_tol = check_number("control_tol", control_tol, non_negative=True, unit="(metres)")
         if control_gate_distance is not None:
@@ -285,6 +292,7 @@ class MultiObjectRearrangeEnv(EnvBase):
         self.goal_pixels = bool(goal_pixels)
         self.image_size = image_size
         self.camera = camera
+        self.camera_zoom = camera_zoom
         self.goal_hide_arm = goal_hide_arm
         horizon = 20 if mode == "rearrange" else 15
         self.max_episode_steps = (
@@ -320,6 +328,8 @@ class MultiObjectRearrangeEnv(EnvBase):
             action_scale=action_scale,
             offscreen_size=max(image_size),
         )
+        if camera_zoom != 1.0:
+            self._zoom_cameras(camera_zoom)
         self.control_labels = bool(control_labels)
         self.control_tol = float(control_tol)
         self.control_gate_distance = control_gate_distance
@@ -334,6 +344,13 @@ class MultiObjectRearrangeEnv(EnvBase):
         self._goal_images: dict[str, torch.Tensor] = {}
         self._check_layouts_fit()
         self._make_specs()
+
+    def _zoom_cameras(self, zoom: float) -> None:
+        model = self.sim.model
+        top, persp = model.camera("top").id, model.camera("top_perspective").id
+        model.cam_fovy[top] = model.cam_fovy[top] / zoom  # orthographic: the extent in metres
+        half = np.deg2rad(model.cam_fovy[persp]) / 2.0
+        model.cam_fovy[persp] = np.rad2deg(2.0 * np.arctan(np.tan(half) / zoom))
 
     # -- argument checks ------------------------------------------------------------------
     @staticmethod

@@ -98,6 +98,10 @@ class SlotAutoencoder(nn.Module):
         encoder_strides: Sequence[int] = (2, 1, 1, 1),
         broadcast_size: int | Sequence[int] | None = 8,
         num_iterations: int = 3,
+        encoder_kernel_size: int = 5,
+        decoder_kernel_size: int = 5,
+        decoder_layers: int = 4,
+        decoder_hidden: int | None = None,
     ) -> SlotAutoencoder:
         """A model with 4 encoder convolutions and 4 decoder transposed convolutions.
 
@@ -112,6 +116,13 @@ class SlotAutoencoder(nn.Module):
             encoder_strides (sequence of 4 int): encoder strides. Defaults to ``(2, 1, 1, 1)``.
             broadcast_size (int or (int, int), optional): decoder broadcast grid. Defaults to 8.
             num_iterations (int): Slot Attention iterations. Defaults to 3.
+            encoder_kernel_size (int): encoder convolution kernel. Defaults to 5.
+            decoder_kernel_size (int): decoder transposed-convolution kernel. Defaults to 5;
+                1 with ``broadcast_size=None`` gives a per-pixel MLP decoder (its final
+                convolution is then 1x1 too) that can be trained on sampled pixels
+                (:meth:`SpatialBroadcastDecoder.forward_at`).
+            decoder_layers (int): decoder transposed convolutions. Defaults to 4.
+            decoder_hidden (int, optional): their channels. Defaults to ``hidden``.
 
         Returns:
             SlotAutoencoder: the model.
@@ -120,6 +131,7 @@ class SlotAutoencoder(nn.Module):
         encoder = CNNEncoder(
             in_channels,
             channels=(hidden,) * len(encoder_strides),
+            kernel_size=encoder_kernel_size,
             strides=encoder_strides,
             out_dim=slot_dim,
         )
@@ -128,8 +140,10 @@ class SlotAutoencoder(nn.Module):
             slot_dim,
             image_size,
             broadcast_size=broadcast_size,
-            channels=(hidden,) * 4,
+            channels=(hidden if decoder_hidden is None else decoder_hidden,) * decoder_layers,
+            kernel_size=decoder_kernel_size,
             out_channels=in_channels,
+            final_kernel_size=1 if decoder_kernel_size == 1 else 3,
         )
         model = cls(encoder, slot_attention, decoder)
         # what :func:`~torchrl_oc.modules.slot_checkpoint.save_slot_model` stores to rebuild it
@@ -142,6 +156,10 @@ class SlotAutoencoder(nn.Module):
             "encoder_strides": encoder_strides,
             "broadcast_size": broadcast_size,
             "num_iterations": num_iterations,
+            "encoder_kernel_size": encoder_kernel_size,
+            "decoder_kernel_size": decoder_kernel_size,
+            "decoder_layers": decoder_layers,
+            "decoder_hidden": decoder_hidden,
         }
         return model
 

@@ -52,6 +52,9 @@ class SpatialBroadcastDecoder(nn.Module):
             ``(64, 64, 64, 64)``.
         kernel_size (int): odd kernel size of the transposed convolutions. Defaults to 5.
         out_channels (int): values per pixel and slot. Defaults to 3 (RGB).
+        final_kernel_size (int): odd kernel size of the final convolution. Defaults to 3. With
+            ``broadcast_size=None`` and ``kernel_size=final_kernel_size=1`` the decoder is a
+            per-pixel MLP of (slot, position), and :meth:`forward_at` renders chosen pixels only.
 
     Examples:
         >>> import torch
@@ -74,13 +77,15 @@ class SpatialBroadcastDecoder(nn.Module):
         channels: Sequence[int] = (64, 64, 64, 64),
         kernel_size: int = 5,
         out_channels: int = 3,
+        final_kernel_size: int = 3,
     ) -> None:
         super().__init__()
         for name, value in (("slot_dim", slot_dim), ("out_channels", out_channels)):
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive int, got {value!r}.")
-        if not isinstance(kernel_size, int) or kernel_size < 1 or kernel_size % 2 == 0:
-            raise ValueError(f"kernel_size must be a positive odd int, got {kernel_size!r}.")
+        for name, value in (("kernel_size", kernel_size), ("final_kernel_size", final_kernel_size)):
+            if not isinstance(value, int) or value < 1 or value % 2 == 0:
+                raise ValueError(f"{name} must be a positive odd int, got {value!r}.")
         channels = tuple(channels)
         if not channels or not all(isinstance(c, int) and c >= 1 for c in channels):
             raise ValueError(
@@ -113,8 +118,71 @@ class SpatialBroadcastDecoder(nn.Module):
                 nn.ReLU(),
             ]
             prev = c
-        layers.append(nn.Conv2d(prev, out_channels + 1, 3, padding=1))
+        layers.append(
+            nn.Conv2d(prev, out_channels + 1, final_kernel_size, padding=final_kernel_size // 2)
+        )
         self.cnn = nn.Sequential(*layers)
+        #: whether every pixel is rendered on its own (see :meth:`forward_at`)
+        self.pointwise = (
+            kernel_size == 1 and final_kernel_size == 1 and self.broadcast_size == self.output_size
+        )
+
+    def forward_at(
+        self, slots: torch.Tensor, index: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Render only the pixels ``index`` (a per-pixel decoder's cheap training pass).
+
+        Equal to :meth:`forward` read at those pixels, at ``P / (H * W)`` of its cost; needs a
+        :attr:`pointwise` decoder (``broadcast_size=None``, ``kernel_size=1``,
+        ``final_kernel_size=1``).
+
+        Args:
+            slots (torch.Tensor): ``[*B, K, slot_dim]``.
+            index (torch.Tensor): ``[*B, P]`` int64 flat pixel indices ``row * W + col``.
+
+        Returns:
+            tuple[torch.Tensor, torch.Tensor]: ``recon`` ``[*B, P, out_channels]`` and ``masks``
+            ``[*B, K, P]`` (sum to one over K).
+
+        Examples:
+            >>> import torch
+            >>> decoder = SpatialBroadcastDecoder(
+            ...     8, 16, broadcast_size=None, channels=(16,), kernel_size=1, final_kernel_size=1
+            ... )
+            >>> slots, index = torch.randn(2, 3, 8), torch.randint(0, 256, (2, 10))
+            >>> recon_p, masks_p = decoder.forward_at(slots, index)
+            >>> recon, masks, _ = decoder(slots)
+            >>> bool(torch.allclose(recon_p, recon.flatten(-2).gather(-1, index[:, None].expand(-1, 3, -1)).transpose(1, 2), atol=1e-5))
+            True
+        """
+        if not self.pointwise:
+            raise ValueError(
+                "forward_at needs a per-pixel decoder: build it with broadcast_size=None, "
+                "kernel_size=1 and final_kernel_size=1."
+            )
+        if slots.ndim < 2 or slots.shape[-1] != self.slot_dim:
+            raise ValueError(
+                f"slots must be [*B, K, slot_dim={self.slot_dim}], got {tuple(slots.shape)}."
+            )
+        if index.dtype != torch.int64 or index.shape[:-1] != slots.shape[:-2]:
+            raise ValueError(
+                f"index must be int64 [*B, P] with *B = {tuple(slots.shape[:-2])}, got "
+                f"{index.dtype} {tuple(index.shape)}."
+            )
+        batch, k, p = slots.shape[:-2], slots.shape[-2], index.shape[-1]
+        emb = self.position_embedding.embedding(*self.output_size).flatten(1).t()  # [H*W, D]
+        x = slots.reshape(-1, k, 1, self.slot_dim) + emb[index.reshape(-1, 1, p)].to(slots.dtype)
+        for layer in self.cnn:
+            if isinstance(layer, nn.ConvTranspose2d):
+                x = nn.functional.linear(x, layer.weight[:, :, 0, 0].t(), layer.bias)
+            elif isinstance(layer, nn.Conv2d):
+                x = nn.functional.linear(x, layer.weight[:, :, 0, 0], layer.bias)
+            else:
+                x = layer(x)
+        values, alpha = x[..., : self.out_channels], x[..., self.out_channels]  # [M, K, P, C]
+        masks = alpha.softmax(dim=1)
+        recon = (masks.unsqueeze(-1) * values).sum(dim=1)
+        return recon.reshape(*batch, p, self.out_channels), masks.reshape(*batch, k, p)
 
     def forward(self, slots: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Render ``slots`` ``[*B, K, slot_dim]``.
