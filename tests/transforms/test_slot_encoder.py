@@ -257,6 +257,36 @@ class TestEnv:
 
     # ParallelEnv spends ~40-60 s starting its spawned workers on 2 busy cores: marked slow; the
     # SerialEnv case runs the same checks by default
+    def test_unchanged_images_keep_their_slots(self, checkpoint):
+        """The constant goal image is encoded at reset only; changed frames are re-encoded."""
+        transform = SlotEncoderTransform.from_checkpoint(
+            checkpoint,
+            in_keys=["pixels", "goal_pixels"],
+            out_keys=["slots", "goal_slots"],
+            reuse_unchanged=True,
+            recurrent=True,  # re-encoding would move the goal slots: reusing keeps them
+        )
+        env = TransformedEnv(SerialEnv(2, _env), transform)
+        check_env_specs(env, seed=0)
+        td = env.rollout(3)
+        ref = SlotEncoderTransform.from_checkpoint(checkpoint)
+        reset_goal = ref.encode(td["goal_pixels"][:, 0])["embedding"]
+        for t in range(3):
+            torch.testing.assert_close(td["next", "goal_slots", "embedding"][:, t], reset_goal)
+        step = ref.encode(td["next", "pixels"], td["slots", "embedding"])
+        torch.testing.assert_close(td["next", "slots", "embedding"], step["embedding"])
+        again = ref.encode(td["goal_pixels"][:, 0], reset_goal)
+        assert not torch.allclose(again["embedding"], reset_goal)  # re-encoding would move it
+        # one env's frame unchanged, the other's changed: only the changed one is re-encoded
+        root = td[:, -1].exclude("next")
+        nxt = td[:, -1]["next"].clone()
+        nxt["pixels"][0] = root["pixels"][0]
+        out = transform._step(root, nxt.exclude("slots"))
+        torch.testing.assert_close(out["slots", "embedding"][0], root["slots", "embedding"][0])
+        expected = ref.encode(nxt["pixels"][1], root["slots", "embedding"][1])
+        torch.testing.assert_close(out["slots", "embedding"][1], expected["embedding"])
+        env.close()
+
     @pytest.mark.parametrize(
         "batched", [SerialEnv, pytest.param(ParallelEnv, marks=pytest.mark.slow)]
     )

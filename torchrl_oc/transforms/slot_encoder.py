@@ -197,6 +197,10 @@ class SlotEncoderTransform(Transform):
         frozen (bool): freeze the model (see above). Defaults to ``True``.
         check_range (bool): check that float pixels lie in ``[0, 1]`` (one device sync per
             call). Defaults to ``True``.
+        reuse_unchanged (bool): at an env step, an image equal to the previous step's keeps
+            its slots instead of being encoded again, e.g. the constant ``"goal_pixels"`` of
+            ``MultiObjectRearrange`` (half the encoding cost with a goal image). Defaults to
+            ``False``.
 
     Examples:
         >>> import torch
@@ -240,6 +244,7 @@ class SlotEncoderTransform(Transform):
         present_threshold: float = 0.002,
         frozen: bool = True,
         check_range: bool = True,
+        reuse_unchanged: bool = False,
     ) -> None:
         in_keys = _as_key_list("in_keys", in_keys)
         out_keys = _as_key_list("out_keys", out_keys)
@@ -290,6 +295,7 @@ class SlotEncoderTransform(Transform):
         self.present_threshold = float(present_threshold)
         self.frozen = bool(frozen)
         self.check_range = bool(check_range)
+        self.reuse_unchanged = bool(reuse_unchanged)
         self.checkpoint_metadata: dict[str, Any] | None = None
         if self.frozen:
             model.requires_grad_(False)
@@ -500,6 +506,28 @@ class SlotEncoderTransform(Transform):
             prev = None
             if self.recurrent:
                 prev = tensordict.get((*_key_tuple(out_key), "embedding"), None)
+            if self.reuse_unchanged:
+                old_pixels = tensordict.get(in_key, None)
+                old_slots = tensordict.get(out_key, None)
+                if (
+                    old_pixels is not None
+                    and old_slots is not None
+                    and old_pixels.shape == pixels.shape
+                ):
+                    batch = pixels.shape[:-3]
+                    same = (old_pixels == pixels).reshape(*batch, -1).all(-1)
+                    if bool(same.all()):
+                        next_tensordict.set(out_key, old_slots.clone())
+                        continue
+                    if bool(same.any()):  # re-encode the changed images only
+                        slots = old_slots.clone()
+                        changed = ~same
+                        sub_prev = None if prev is None else prev[changed]
+                        slots[changed] = self._encode(in_key, pixels[changed], sub_prev).to(
+                            slots.device
+                        )
+                        next_tensordict.set(out_key, slots)
+                        continue
             next_tensordict.set(out_key, self._encode(in_key, pixels, prev))
         return next_tensordict
 
