@@ -308,7 +308,8 @@ class Agent:
         act_dim = action_spec.shape[-1]
         if cfg.policy == "attention":
             slots = pretrain["slots"]
-            self.density = GoalSpaceDensity(2).fit(
+            where_dim = slots["where"].shape[-1]  # xy (ground truth), + spread (learned slots)
+            self.density = GoalSpaceDensity(where_dim).fit(
                 slots["where"], slots["present"], generator=torch.Generator().manual_seed(cfg.seed)
             )
             what_dim = slots["what"].shape[-1]
@@ -321,7 +322,7 @@ class Agent:
                 in_loc=torch.cat([torch.zeros(what_dim), mean]),
                 in_scale=torch.cat([torch.ones(what_dim), std]),
             )
-            slot_dim = what_dim + 2
+            slot_dim = what_dim + where_dim
             self.actor = make_slot_goal_sac_actor(
                 slot_dim, action_spec, depth=cfg.policy_depth, **kwargs
             )

@@ -134,3 +134,20 @@ def test_several_workers(tmp_path):
     summary = example.main([*SMALL, "--steps", "80", "--num-workers", "2", "--logdir", str(logdir)])
     assert summary["env_steps"] == 80 and summary["episodes"] == 8
     assert [r["env_steps"] for r in ProgressLog.read(logdir / "progress.csv")] == [40, 80]
+
+
+@pytest.mark.slow  # renders and encodes every step: ~1 min on the shared 2 cores
+def test_smoke_run_with_a_slot_encoder(tmp_path):
+    from torchrl_oc.modules import SlotAutoencoder, save_slot_model
+
+    torch.manual_seed(0)
+    encoder = save_slot_model(
+        tmp_path / "slots32.pt", SlotAutoencoder.build(32, 3, slot_dim=8, hidden=8)
+    )
+    logdir = tmp_path / "visual"
+    summary = example.main(
+        [*SMALL, "--representation", "slots", "--encoder", str(encoder), "--steps", "40",
+         "--solved-threshold", "0.2", "--logdir", str(logdir)]
+    )  # fmt: skip
+    assert summary["env_steps"] == 40
+    assert [r["env_steps"] for r in ProgressLog.read(logdir / "progress.csv")] == [40]

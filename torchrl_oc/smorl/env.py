@@ -92,6 +92,16 @@ def make_smorl_env(
     """
     slots = make_slot_transform(representation, encoder)
     if representation == "slots":
+        size = tuple(slots.image_size)
+        asked = env_kwargs.get("image_size", size)
+        asked = (asked, asked) if isinstance(asked, int) else tuple(asked)
+        if asked != size:
+            raise ValueError(
+                f"The encoder checkpoint {encoder} was trained on {size[0]}x{size[1]} images, "
+                f"but image_size={asked} was asked for: render at the encoder's size or use an "
+                "encoder trained at this size."
+            )
+        env_kwargs["image_size"] = size
         env_kwargs.setdefault("from_pixels", True)
         env_kwargs.setdefault("goal_pixels", True)
     base = make_env(
