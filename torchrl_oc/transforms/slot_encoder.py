@@ -443,7 +443,7 @@ class SlotEncoderTransform(Transform):
 
         Returns:
             TensorDict: batch shape ``[*B, K]``, keys ``embedding``, ``mask``, ``where``,
-            ``what``, ``present``; on the model's device.
+            ``what``, ``present``; on the device of ``pixels`` (the model runs on its own).
         """
         return self._encode(self.in_keys[0], pixels, slots)
 
@@ -476,9 +476,9 @@ class SlotEncoderTransform(Transform):
                     "present": present.reshape(*batch, k),
                 },
                 batch_size=[*batch, k],
-                device=param.device if param.device.type != "cpu" else None,
             )
-        return td
+        # the slots follow the images (an env on the CPU with the model on a GPU gets CPU slots)
+        return td if pixels.device == param.device else td.to(pixels.device)
 
     # -- tensordict plumbing --------------------------------------------------------------
     def _get_pixels(self, tensordict: TensorDictBase, key: NestedKey) -> torch.Tensor | None:
