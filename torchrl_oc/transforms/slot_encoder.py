@@ -189,8 +189,9 @@ class SlotEncoderTransform(Transform):
         mask_source (str): ``"decoder"`` (default): the decoder's alpha masks;
             ``"attention"``: Slot Attention's last attention on the feature map, which skips
             the decoder when the model has a ``group(pixels, slots) -> (slots, attention)``
-            method (much faster: the decoder dominates the cost of a pixel model) and otherwise
-            reads ``.attention`` of the model's output.
+            method or, like :class:`~torchrl_oc.modules.SlotAutoencoder`, an ``encoder`` with
+            ``output_size`` (much faster: the decoder dominates the cost of a pixel model), and
+            otherwise reads ``.attention`` of the model's output.
         present_threshold (float): a slot is ``present`` when its mask covers at least this
             fraction of the image (the mean of its mask). Defaults to 0.002 (8 pixels of 64x64;
             a 0.035 m puck of ``MultiObjectRearrange`` covers 0.007).
@@ -378,6 +379,11 @@ class SlotEncoderTransform(Transform):
             group = getattr(self.model, "group", None)
             if callable(group):
                 return group(x, init)
+            encoder = getattr(self.model, "encoder", None)
+            if callable(getattr(encoder, "output_size", None)):  # SlotAutoencoder: CNN tokens
+                slots, attention = self.model.slot_attention(encoder(x), init)
+                grid = encoder.output_size(*x.shape[-2:])
+                return slots, attention.reshape(*attention.shape[:-1], *grid)
             out = self.model(x, init)
             return getattr(out, "slots", None), getattr(out, "attention", None)
         out = self.model(x, init)
