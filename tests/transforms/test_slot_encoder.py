@@ -450,6 +450,12 @@ class TestBadInput:
             env.observation_spec  # noqa: B018
         env.close()
 
+    def test_env_without_pixels(self):
+        env = TransformedEnv(_env(from_pixels=False), SlotEncoderTransform(_model()))
+        with pytest.raises(KeyError, match="from_pixels=True"):
+            env.observation_spec  # noqa: B018
+        env.close()
+
     def test_ambiguous_layout_needs_channels_last(self):
         model = _model(size=3, encoder_strides=(1, 1, 1, 1), broadcast_size=3)
         pixels = torch.randint(0, 256, (2, 3, 3, 3), dtype=torch.uint8)  # H = W = C = 3
