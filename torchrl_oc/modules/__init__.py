@@ -21,6 +21,7 @@ from torchrl_oc.modules.slot_checkpoint import (
     save_slot_model,
 )
 from torchrl_oc.modules.slot_mixer_decoder import SlotMixerDecoder
+from torchrl_oc.modules.slot_segmenter import SlotSegmenter
 from torchrl_oc.modules.soft_position_embedding import SoftPositionEmbedding, coordinate_grid
 from torchrl_oc.modules.spatial_broadcast_decoder import SpatialBroadcastDecoder
 from torchrl_oc.modules.transition_model import GaussianTransitionModel
@@ -43,6 +44,7 @@ __all__ = [
     "SlotAttention",
     "SlotAutoencoder",
     "SlotAutoencoderOutput",
+    "SlotSegmenter",
     "SlotGoalActor",
     "SlotGoalCritic",
     "SlotGoalNetwork",

@@ -28,6 +28,7 @@ from torch import nn
 
 from torchrl_oc.metrics import fg_ari, mbo, video_fg_ari, video_mbo
 from torchrl_oc.modules import SlotAutoencoder
+from torchrl_oc.modules.slot_segmenter import SlotSegmenter
 from torchrl_oc.utils.slot_data import frames_to_float
 
 __all__ = [
@@ -59,9 +60,11 @@ class SlotTrainConfig:
     """one stride per 3x3 encoder convolution (the feature map is 64 / prod(strides) wide)."""
     encoder_kernel_size: int = 3
     """encoder kernel."""
-    decoder: Literal["pixel_mlp", "broadcast8"] = "pixel_mlp"
+    decoder: Literal["pixel_mlp", "broadcast8", "mean_colour"] = "pixel_mlp"
     """``pixel_mlp``: per-pixel MLP of (slot, position), trainable on sampled pixels;
-    ``broadcast8``: the paper's 8x8 broadcast + transposed convolutions (whole frames only)."""
+    ``broadcast8``: the paper's 8x8 broadcast + transposed convolutions (whole frames only);
+    ``mean_colour``: no decoder, :class:`~torchrl_oc.modules.slot_segmenter.SlotSegmenter`
+    (attention masks painted with each slot's mean colour; whole frames)."""
     decoder_hidden: int = 32
     """decoder channels."""
     decoder_layers: int = 3
@@ -79,7 +82,8 @@ class SlotTrainConfig:
     sample_pixels: int = 512
     """pixels per image in the reconstruction loss (0: the whole frame)."""
     fg_fraction: float = 0.5
-    """share of the sampled pixels drawn in proportion to their distance from the background."""
+    """share of the sampled pixels drawn in proportion to their distance from the background
+    (whole frames: each pixel's loss weight is ``1 - f + f * d / mean(d)``, d that distance)."""
     grad_clip: float = 1.0
     """gradient-norm clip (0: none)."""
     bf16: bool = False
@@ -95,8 +99,10 @@ class SlotTrainConfig:
                     f"--model {self.model} is not implemented yet; use --model pixel."
                 )
             raise ValueError(f"unknown model {self.model!r}; choose pixel, dinosaur or video.")
-        if self.decoder not in ("pixel_mlp", "broadcast8"):
-            raise ValueError(f"unknown decoder {self.decoder!r}; choose pixel_mlp or broadcast8.")
+        if self.decoder not in ("pixel_mlp", "broadcast8", "mean_colour"):
+            raise ValueError(
+                f"unknown decoder {self.decoder!r}; choose pixel_mlp, broadcast8 or mean_colour."
+            )
         for name in (
             "num_slots",
             "slot_dim",
@@ -121,12 +127,14 @@ class SlotTrainConfig:
         if self.sample_pixels and self.decoder != "pixel_mlp":
             raise ValueError(
                 "sample_pixels > 0 needs decoder='pixel_mlp' (a convolutional decoder renders "
-                "whole frames); pass sample_pixels=0 for broadcast8."
+                "whole frames); pass sample_pixels=0 for broadcast8 and mean_colour."
             )
 
 
-def build_slot_model(cfg: SlotTrainConfig, image_size: int | Sequence[int]) -> SlotAutoencoder:
-    """The :class:`~torchrl_oc.modules.SlotAutoencoder` that ``cfg`` describes.
+def build_slot_model(
+    cfg: SlotTrainConfig, image_size: int | Sequence[int]
+) -> SlotAutoencoder | SlotSegmenter:
+    """The :class:`~torchrl_oc.modules.SlotAutoencoder` (or ``SlotSegmenter``) ``cfg`` describes.
 
     Examples:
         >>> model = build_slot_model(SlotTrainConfig(slot_dim=8, hidden=8, decoder_hidden=8), 16)
@@ -134,6 +142,16 @@ def build_slot_model(cfg: SlotTrainConfig, image_size: int | Sequence[int]) -> S
         (True, (8, 8))
     """
     cfg.check()
+    if cfg.decoder == "mean_colour":
+        return SlotSegmenter.build(
+            image_size,
+            cfg.num_slots,
+            slot_dim=cfg.slot_dim,
+            hidden=cfg.hidden,
+            encoder_strides=tuple(cfg.encoder_strides),
+            encoder_kernel_size=cfg.encoder_kernel_size,
+            num_iterations=cfg.num_iterations,
+        )
     if cfg.decoder == "pixel_mlp":
         dec = {"broadcast_size": None, "decoder_kernel_size": 1}
     else:
@@ -210,17 +228,21 @@ def pixel_loss(
     generator: torch.Generator | None = None,
 ) -> torch.Tensor:
     """Reconstruction MSE of ``images`` ``[B, 3, H, W]`` (on sampled pixels if configured)."""
+    if isinstance(model, SlotSegmenter) or not cfg.sample_pixels:
+        out = model(images, generator=generator)
+        err = (out.recon.float() - images).pow(2).mean(1)  # [B, H, W]
+        if not cfg.fg_fraction:
+            return err.mean()
+        dist = (images - background).abs().sum(1)
+        weight = dist / dist.mean((-2, -1), keepdim=True).clamp_min(1e-6)
+        weight = 1.0 - cfg.fg_fraction + cfg.fg_fraction * weight
+        return (weight * err).mean()
     tokens = model.encoder(images)
     slots, _ = model.slot_attention(tokens, generator=generator)
-    if cfg.sample_pixels:
-        index = sample_pixel_index(
-            images, background, cfg.sample_pixels, cfg.fg_fraction, generator
-        )
-        recon, _ = model.decoder.forward_at(slots, index)  # [B, P, 3]
-        target = images.flatten(2).gather(2, index.unsqueeze(1).expand(-1, 3, -1))
-        return nn.functional.mse_loss(recon.float(), target.transpose(1, 2))
-    recon, _, _ = model.decoder(slots)
-    return nn.functional.mse_loss(recon.float(), images)
+    index = sample_pixel_index(images, background, cfg.sample_pixels, cfg.fg_fraction, generator)
+    recon, _ = model.decoder.forward_at(slots, index)  # [B, P, 3]
+    target = images.flatten(2).gather(2, index.unsqueeze(1).expand(-1, 3, -1))
+    return nn.functional.mse_loss(recon.float(), target.transpose(1, 2))
 
 
 @torch.no_grad()
