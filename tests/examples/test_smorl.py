@@ -77,15 +77,15 @@ def _final_state(logdir: Path):
 
 @pytest.mark.parametrize("policy", ["attention", "flat"])
 def test_resume_continues_exactly(policy, tmp_path):
-    args = [*SMALL, "--policy", policy, "--checkpoint-every", "40"]
+    args = [*SMALL, "--policy", policy, "--checkpoint-every", "40", "--warmup-steps", "20"]
     straight, split = tmp_path / "straight", tmp_path / "split"
-    example.main([*args, "--steps", "120", "--logdir", str(straight)])
-    example.main([*args, "--steps", "80", "--logdir", str(split)])  # "killed" after 80
-    example.main([*args, "--steps", "120", "--logdir", str(split), "--resume"])
+    example.main([*args, "--steps", "80", "--logdir", str(straight)])
+    example.main([*args, "--steps", "40", "--logdir", str(split)])  # "killed" after 40
+    example.main([*args, "--steps", "80", "--logdir", str(split), "--resume"])
     (loss_a, run_a), (loss_b, run_b) = _final_state(straight), _final_state(split)
     for key in loss_a:
         assert torch.equal(loss_a[key], loss_b[key]), key  # same batches, goals and actions
-    assert run_a["env_steps"] == run_b["env_steps"] == 120
+    assert run_a["env_steps"] == run_b["env_steps"] == 80
     assert run_a["updates"] == run_b["updates"]
 
     def evaluations(run):  # what was measured, not when

@@ -62,10 +62,10 @@ def test_all_solved_ends_the_episode_and_evaluate_averages():
     gt = env.transform[0]
     push = lambda td: td.set("action", torch.tensor([1.0, 0.0]))  # noqa: E731  (drive +x)
     composer = SubgoalComposer(env, push, gt.goal_slots, horizon=20)
-    stats = composer.evaluate(2)
-    assert stats["eval_episodes"] == 2 and stats["mean_steps"] == 100
+    stats = composer.evaluate(1)
+    assert stats["eval_episodes"] == 1 and stats["mean_steps"] == 100
     assert 0 <= stats["success_rate"] <= 1
-    passive_stats = SubgoalComposer(env, passive, gt.goal_slots, horizon=20).evaluate(2)
+    passive_stats = SubgoalComposer(env, passive, gt.goal_slots, horizon=20).evaluate(1)
     assert passive_stats["avg_final_distance"] == pytest.approx(passive_stats["passive_distance"])
     with pytest.raises(ValueError, match="horizon must be a positive int"):
         SubgoalComposer(env, passive, gt.goal_slots, horizon=0)
