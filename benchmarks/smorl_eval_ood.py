@@ -1,0 +1,80 @@
+"""Evaluate a trained SMORL policy (a checkpoint of examples/smorl.py) on other numbers of objects.
+
+SMORL's attention policy reads any number of slots, so a policy trained with N objects can be
+tested by composition with M != N objects (the paper: a 2-object policy does as well on 1 object
+as one trained on 1). This rebuilds the run's agent from its ``config.json``, loads the
+checkpoint's networks and runs :class:`~torchrl_oc.smorl.SubgoalComposer` episodes on each
+``--eval-n-objects``::
+
+    python benchmarks/smorl_eval_ood.py ~/torchrl_oc_runs/smorl/gt_attention_2obj/seed0 \
+        --eval-n-objects 1 2 3 --episodes 20
+
+Writes ``ood.json`` into the run directory (and prints it): per number of objects the average
+final distance, the passive distance, their ratio and the success rate.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+_spec = importlib.util.spec_from_file_location("smorl_example", ROOT / "examples" / "smorl.py")
+example = importlib.util.module_from_spec(_spec)
+sys.modules["smorl_example"] = example
+_spec.loader.exec_module(example)
+
+
+def load_config(run_dir: Path) -> example.Config:
+    saved = json.loads((run_dir / "config.json").read_text())
+    argv = []
+    for field in dataclasses.fields(example.Config):
+        value = saved[field.name]
+        flag = f"--{field.name.replace('_', '-')}"
+        if field.type == "bool":
+            argv.append(flag if value == "True" else f"--no-{flag[2:]}")
+        elif value != "":
+            argv += [flag, value]
+    return example.parse_config(argv)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run_dir", type=Path)
+    parser.add_argument("--eval-n-objects", type=int, nargs="+", default=[1, 2, 3])
+    parser.add_argument("--episodes", type=int, default=20)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    cfg = load_config(args.run_dir)
+    if cfg.policy != "attention":
+        sys.exit("Only attention policies read another number of objects.")
+    state = torch.load(args.run_dir / "checkpoint" / "state.pt", weights_only=False)
+    agent = example.Agent(cfg, example.pretrain_data(cfg))
+    agent.loss.load_state_dict(state["agent"]["loss"])
+    results = {}
+    for n in args.eval_n_objects:
+        eval_cfg = dataclasses.replace(cfg, eval_n_objects=n, eval_episodes=args.episodes)
+        evaluator = example.Evaluator(eval_cfg, agent)
+        ev = evaluator(int(state["run"]["env_steps"]))
+        evaluator.close()
+        ev["ratio_to_passive"] = ev["avg_final_distance"] / ev["passive_distance"]
+        results[str(n)] = ev
+        print(n, json.dumps(ev), flush=True)
+    out = {
+        "command": "python benchmarks/smorl_eval_ood.py " + " ".join(sys.argv[1:]),
+        "trained_n_objects": cfg.n_objects,
+        "checkpoint_env_steps": int(state["run"]["env_steps"]),
+        "checkpoint_updates": int(state["run"]["updates"]),
+        "results": results,
+    }
+    (args.run_dir / "ood.json").write_text(json.dumps(out, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
