@@ -64,6 +64,10 @@ def summarize(run_dir: Path) -> dict:
         if rows
         else None,
         "best_avg_final_distance": best,
+        "ratio_to_passive_per_eval": [
+            [int(r["env_steps"]), round(r["avg_final_distance"] / r["passive_distance"], 4)]
+            for r in rows
+        ],
         "mean_passive_distance": passive,
         "last_success_rate": last.get("success_rate"),
         "env_steps_per_s": last.get("env_steps_per_s"),

@@ -36,8 +36,8 @@ def plot_distance_runs(
 ) -> int:
     """Plot ``metric`` of each run (solid) and its ``passive_distance`` (dashed) in one PNG.
 
-    The passive policy moves nothing, so its final distance is the distance at reset; the line
-    is the mean over each run's evaluations (the same episodes as the solid curve's).
+    The passive policy moves nothing, so its final distance is the distance at reset; the dashed
+    line is measured on the same evaluation episodes as the solid curve, point by point.
 
     Args:
         run_dirs (sequence of Path): run directories with a ``progress.csv``.
@@ -75,8 +75,8 @@ def plot_distance_runs(
         xs = [r[x] for r in rows]
         line = ax.plot(xs, [r[metric] for r in rows], marker=".", label=_label(run_dir))[0]
         if "passive_distance" in rows[0]:
-            passive = sum(r["passive_distance"] for r in rows) / len(rows)
-            ax.axhline(passive, color=line.get_color(), linestyle="--", alpha=0.7, linewidth=1)
+            passive = [r["passive_distance"] for r in rows]
+            ax.plot(xs, passive, color=line.get_color(), linestyle="--", alpha=0.7, linewidth=1)
         drawn += 1
     ax.plot([], [], "k--", linewidth=1, label="passive policy (moves nothing)")
     ax.set(xlabel=x, ylabel=f"{metric} (m)", title=title or "")
