@@ -1,4 +1,4 @@
-"""Speed and quality of the online CAI model update: fp32 vs bf16 autocast (CAITrainer.train).
+"""Speed and quality of the online CAI model update: fp32 vs bf16, variance heads (CAITrainer.train).
 
 The online schedule of the CAI agents costs ~600,000 model updates over 3,000 episodes, so the
 update step sets the wall-clock of every CAI variant. This measures ``CAITrainer.train`` (the code
@@ -9,7 +9,12 @@ the influence-detection ROC-AUC / AP of the trained model (scored in fp32 and in
 
     python benchmarks/cai_model_update.py --steps 4000
 
-Writes ``benchmarks/results/cai_model_update.json``.
+Writes ``benchmarks/results/cai_model_update.json``. ``--variance-heads shared spectral`` also
+compares the model's two variance heads (``GaussianTransitionModel(variance_head=...)``); results
+are keyed ``<precision>`` for the shared head and ``<head>_<precision>`` otherwise::
+
+    python benchmarks/cai_model_update.py --steps 4000 --episodes 400 --precisions fp32 bf16 \
+        --variance-heads shared spectral --output benchmarks/results/cai_variance_head.json
 """
 
 from __future__ import annotations
@@ -42,6 +47,12 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--output", type=Path, default=OUT)
+    parser.add_argument(
+        "--precisions", nargs="+", choices=("fp32", "bf16"), default=["fp32", "bf16"]
+    )
+    parser.add_argument(
+        "--variance-heads", nargs="+", choices=("shared", "spectral"), default=["shared"]
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     load_before = os.getloadavg()
@@ -61,12 +72,14 @@ def main() -> None:
     action_spec = env.action_spec
     env.close()
 
-    torch.manual_seed(args.seed)
-    init = GaussianTransitionModel(25, 4, 3).state_dict()
+    dtypes = {"fp32": None, "bf16": torch.bfloat16}
     results = {}
-    for name, dtype in (("fp32", None), ("bf16", torch.bfloat16)):
-        model = GaussianTransitionModel(25, 4, 3)
-        model.load_state_dict(init)
+    configs = [(head, precision) for head in args.variance_heads for precision in args.precisions]
+    for head, precision in configs:
+        name = precision if head == "shared" else f"{head}_{precision}"
+        dtype = dtypes[precision]
+        torch.manual_seed(args.seed)  # the same initial weights for both precisions of a head
+        model = GaussianTransitionModel(25, 4, 3, variance_head=head)
         rb = TensorDictReplayBuffer(storage=LazyTensorStorage(train.numel()))
         rb.extend(train.select("observation", "action", "achieved_goal", ("next", "achieved_goal")))
         loss = TransitionModelLoss(model, target_scale=50.0)
@@ -104,14 +117,21 @@ def main() -> None:
         "load_after": os.getloadavg(),
         "setup": {
             "model": "GaussianTransitionModel(25, 4, 3): 4x256 tanh, batch-norm input",
+            "variance_heads": args.variance_heads,
             "batch_size": 500,
             "steps": args.steps,
             "train_transitions": train.numel(),
             "test_transitions": test.numel(),
         },
         "results": results,
-        "speedup_bf16": results["fp32"]["ms_per_update"] / results["bf16"]["ms_per_update"],
     }
+    for head in args.variance_heads:
+        prefix = "" if head == "shared" else f"{head}_"
+        if f"{prefix}fp32" in results and f"{prefix}bf16" in results:
+            out[f"speedup_{prefix}bf16"] = (
+                results[f"{prefix}fp32"]["ms_per_update"]
+                / results[f"{prefix}bf16"]["ms_per_update"]
+            )
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(out, indent=1) + "\n")
 

@@ -5,13 +5,14 @@ The runs themselves are long and live outside the repository (checkpoints stay o
     python examples/cai_ddpg_her.py --variant all --logdir ~/torchrl_oc_runs/cai_rl/FetchPickAndPlace/all/seed0
     python benchmarks/cai_rl_results.py ~/torchrl_oc_runs/cai_rl
 
-For every run directory found (``<root>/<env>/<variant>/seed<k>/`` with a ``progress.csv``) this
-copies ``progress.csv``, ``progress.png``, ``config.json`` and ``command.txt`` (and
-``summary.json`` of a finished run) to ``benchmarks/results/cai_rl/<env>/<variant>/seed<k>/``,
-draws one overlay PNG per env (:mod:`torchrl_oc.utils.plot`) and writes
-``benchmarks/results/cai_rl/summary.json``: per run the episodes reached (a run that has not
-reached its ``--episodes`` is marked partial), the last and best success rates, the first
-evaluation at or above 0.6 / 0.9 / 0.95 success, and the wall-clock per training episode
+For every run directory found (``<root>/<env>/<variant>/seed<k>/`` with a ``progress.csv``; the
+variant folder may carry a suffix, e.g. ``all-release-config``) this copies ``progress.csv``,
+``progress.png``, ``config.json`` and ``command.txt`` (and ``summary.json`` of a finished run) to
+``benchmarks/results/cai_rl/<env>/<variant>/seed<k>/``, draws one overlay PNG per env
+(:mod:`torchrl_oc.utils.plot`) and writes ``benchmarks/results/cai_rl/summary.json`` over every
+run collected so far (from any root): per run the episodes reached (a run that has not reached its
+``--episodes`` is marked partial), the last and best success rates, the first evaluation at or
+above 0.6 / 0.9 / 0.95 success, and the wall-clock per training episode
 (evaluation included, since ``wall_time_s`` counts it).
 """
 
@@ -48,6 +49,10 @@ def summarize(run_dir: Path) -> dict:
         "env": config["env"],
         "seed": int(config["seed"]),
         "cai_multiplier": float(config.get("cai_multiplier", -1)),
+        "cai_bf16": config.get("cai_bf16", "True") == "True",
+        # runs from before these options existed used the shared head and per-episode targets
+        "cai_variance_head": config.get("cai_variance_head", "shared"),
+        "target_update": config.get("target_update", "episode"),
         "eval_episodes": int(config.get("eval_episodes", 100)),
         "target_episodes": target,
         "episodes": episodes,
@@ -81,8 +86,6 @@ def main() -> None:
     runs = sorted(p.parent for p in args.root.glob("*/*/seed*/progress.csv"))
     if not runs:
         sys.exit(f"No runs (<env>/<variant>/seed<k>/progress.csv) under {args.root}.")
-    summaries = []
-    by_env: dict[str, list[Path]] = {}
     for run in runs:
         if not ProgressLog.read(run / "progress.csv"):
             continue  # started, no evaluation yet
@@ -92,15 +95,22 @@ def main() -> None:
         for name in FILES:
             if (run / name).exists():
                 shutil.copy2(run / name, dest / name)
+    # the summary covers every collected run, from this root and from earlier ones
+    summaries = []
+    by_env: dict[str, list[Path]] = {}
+    for dest in sorted(p.parent for p in args.output.glob("*/*/seed*/progress.csv")):
         summaries.append(summarize(dest))
-        by_env.setdefault(env, []).append(dest)
+        by_env.setdefault(dest.parts[-3], []).append(dest)
     for env, dirs in by_env.items():
         plot_runs(dirs, args.output / f"{env}_success.png", title=f"{env}: success rate")
         plot_runs(dirs, args.output / f"{env}_object_moved.png", metric="object_moved", title=env)
-    result = {
-        "command": "python benchmarks/cai_rl_results.py " + " ".join(sys.argv[1:]),
-        "runs": summaries,
-    }
+    command = "python benchmarks/cai_rl_results.py " + " ".join(sys.argv[1:])
+    previous = args.output / "summary.json"
+    commands = []
+    if previous.exists():
+        old = json.loads(previous.read_text())
+        commands = old.get("commands", [old["command"]] if "command" in old else [])
+    result = {"commands": sorted({*commands, command}), "runs": summaries}
     (args.output / "summary.json").write_text(json.dumps(result, indent=1) + "\n")
 
 

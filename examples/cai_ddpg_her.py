@@ -19,7 +19,9 @@ action penalty), ``SoftUpdate`` and collectors, and the CAI pieces of ``torchrl_
 
 The loop, per iteration: collect one episode per env, update the normalisers, score and store it
 (``CAITrainer.extend``, which also trains the CAI model and rescores the buffer on the reference
-schedule), take 20 DDPG updates per episode, soft-update the targets; every ``--eval-every``
+schedule), take 20 DDPG updates per episode, each followed by a soft target update (as in the
+authors' release, ``martius-lab/cid-in-rl``; ``--target-update episode`` moves the targets once
+per episode instead); every ``--eval-every``
 episodes run deterministic test episodes and write ``progress.csv`` and ``progress.png``.
 
 Usage::
@@ -117,7 +119,9 @@ class Config:
     gamma: float = 0.98
     """discount"""
     polyak: float = 0.95
-    """target <- polyak * target + (1 - polyak) * online, once per iteration"""
+    """target <- polyak * target + (1 - polyak) * online, at each --target-update"""
+    target_update: str = "update"
+    """when the targets move: after every DDPG update (the authors' release) or once per episode"""
     action_l2: float = 1.0
     """actor penalty on the squared action"""
     random_eps: float = -1.0
@@ -136,6 +140,8 @@ class Config:
     """episodes between CAI model trainings (steps scale with it)"""
     cai_bf16: bool = True
     """train and score the CAI model under bf16 autocast"""
+    cai_variance_head: str = "spectral"
+    """CAI model variance head: spectral (the authors' release) or shared"""
     max_episode_steps: int = 50
     """steps per episode (Fetch: 50)"""
     threads: int = 1
@@ -158,6 +164,12 @@ def parse_config(argv: list[str] | None = None) -> Config:
         parser.error(f"unknown --variant {cfg.variant!r}; choose one of {', '.join(VARIANTS)}")
     if cfg.env not in GOAL_ENVS:
         parser.error(f"unknown --env {cfg.env!r}; choose one of {', '.join(GOAL_ENVS)}")
+    if cfg.target_update not in ("update", "episode"):
+        parser.error(f"--target-update must be update or episode, got {cfg.target_update!r}")
+    if cfg.cai_variance_head not in ("spectral", "shared"):
+        parser.error(
+            f"--cai-variance-head must be spectral or shared, got {cfg.cai_variance_head!r}"
+        )
     for name in ("episodes", "num_workers", "eval_episodes", "eval_every", "updates_per_episode"):
         if getattr(cfg, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(cfg, name)}")
@@ -208,6 +220,7 @@ class Agent:
         )
         self.loss.make_value_estimator(gamma=cfg.gamma)
         self.target_updater = SoftUpdate(self.loss, eps=cfg.polyak)
+        self.target_every_update = cfg.target_update == "update"
         self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=cfg.lr)
 
         v = cfg.variant
@@ -239,7 +252,9 @@ class Agent:
         # workers the policy draws from the global RNG (such runs are not bit-reproducible)
         seeded = cfg.num_workers == 1
         if v in CAI_VARIANTS:
-            model = GaussianTransitionModel(obs_dim, act_dim, goal_dim)
+            model = GaussianTransitionModel(
+                obs_dim, act_dim, goal_dim, variance_head=cfg.cai_variance_head
+            )
             bf16 = torch.bfloat16 if cfg.cai_bf16 else None
             scorer = CAIScorer(
                 model, act_spec, num_samples=cfg.cai_samples, autocast_dtype=bf16, seed=cfg.seed
@@ -293,7 +308,7 @@ class Agent:
             self.rb.extend(batch)
 
     def update(self, n: int, beta: float | None = None) -> dict[str, float]:
-        """``n`` DDPG updates on HER batches, then one soft target update."""
+        """``n`` DDPG updates on HER batches, with soft target updates after each (or after all)."""
         if beta is not None:
             self.rb.sampler.beta = beta
         stats = torch.zeros(3)
@@ -306,8 +321,11 @@ class Agent:
             self.optimizer.step()
             if isinstance(self.rb.sampler, PrioritizedSampler):
                 self.rb.update_priority(sample["index"], out["td_error"].sqrt())
+            if self.target_every_update:
+                self.target_updater.step()
             stats += torch.stack([out["loss_actor"], out["loss_value"], out["pred_value"].mean()])
-        self.target_updater.step()
+        if not self.target_every_update and n:
+            self.target_updater.step()
         stats /= max(n, 1)
         return dict(zip(("loss_actor", "loss_value", "q"), stats.tolist()))
 

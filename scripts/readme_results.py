@@ -124,20 +124,27 @@ def cai_rl() -> list[str]:
         return _missing("cai_rl/summary.json")
     lines = [
         "**CAI in RL** (`examples/cai_ddpg_her.py`, one seed each; success of deterministic test "
-        f"episodes; curves in `benchmarks/results/cai_rl/`), `{data['command']}`:",
+        "episodes; curves in `benchmarks/results/cai_rl/`), "
+        + ", ".join(f"`{c}`" for c in data.get("commands", [data.get("command")]))
+        + ":",
         "",
-        "| env | variant | CAI model steps x | episodes | last success | best | to 0.6 | to 0.9 "
-        "| moved / lifted (last) | s / episode |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| env | variant | CAI model | targets | episodes | last success | best | to 0.6 "
+        "| to 0.9 | moved / lifted (last) | s / episode |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for run in data["runs"]:
         mult = run.get("cai_multiplier", -1)
-        cai = "-" if run["variant"] in ("her", "per") else ("paper" if mult < 0 else f"{mult:g}")
+        cai = "-"
+        if run["variant"] not in ("her", "per"):
+            precision = "bf16" if run.get("cai_bf16", True) else "fp32"
+            steps = "paper" if mult < 0 else f"{mult:g}"
+            cai = f"x{steps} {precision} {run.get('cai_variance_head', 'shared')}"
+        targets = "per update" if run.get("target_update") == "update" else "per episode"
         episodes = f"{run['episodes']}" + (
             f" of {run['target_episodes']} (partial)" if run["partial"] else ""
         )
         lines.append(
-            f"| {run['env']} | {run['variant']} | {cai} | {episodes} | "
+            f"| {run['env']} | {run['variant']} | {cai} | {targets} | {episodes} | "
             f"{_fmt(run['last_success_rate'])} | {_fmt(run['best_success_rate'])} | "
             f"{_fmt(run['episodes_to_0.6'], '.0f')} | {_fmt(run['episodes_to_0.9'], '.0f')} | "
             f"{_fmt(run['last_object_moved'])} / {_fmt(run['last_object_lifted'])} | "
@@ -145,8 +152,11 @@ def cai_rl() -> list[str]:
         )
     lines += [
         "",
-        "_CAI model steps x_: model updates per new transition after the first training call "
-        "(the paper's schedule is 4 for `all` / `act`, 2 otherwise; 1 here to fit a session). "
+        "_CAI model_: model updates per new transition after the first training call (REFERENCE "
+        "gives 4 for `all` / `act` and 2 otherwise; the authors' released CAI-all config uses 2), "
+        "the training precision, and the variance head (`shared`, or the release's spectral-norm "
+        "head, `spectral`). _targets_: soft target updates after every DDPG update (the "
+        "release) or once per episode. "
         "_moved / lifted_: share of test episodes in which the object moved > 5 cm / rose > 5 cm. "
         "_s / episode_ is the run's wall-clock over its episodes (collection, updates, CAI model "
         "training and rescoring, evaluation), measured while two or three runs shared the 2 cores.",

@@ -85,6 +85,10 @@ def test_bad_input_is_refused_before_anything_is_written(tmp_path):
         example.parse_config(["--variant", "nope"])
     with pytest.raises(SystemExit):
         example.parse_config(["--env", "Slide1D"])
+    with pytest.raises(SystemExit):
+        example.parse_config(["--target-update", "never"])
+    with pytest.raises(SystemExit):
+        example.parse_config(["--cai-variance-head", "diagonal"])
     with pytest.raises(ValueError, match="needs a goal env with observation, achieved_goal"):
         example.check_goal_env(ContinuousActionVecMockEnv())
     logdir = tmp_path / "run"
@@ -111,3 +115,27 @@ def test_several_workers(tmp_path):
     state = torch.load(logdir / "checkpoint" / "state.pt", weights_only=False)
     assert state["agent"]["cai"]["episodes"] == 8
     assert [r["episodes"] for r in ProgressLog.read(logdir / "progress.csv")] == [4, 8]
+
+
+@pytest.mark.parametrize("target_update", ["update", "episode"])
+def test_target_update_timing(target_update, tmp_path):
+    """Targets move after every DDPG update, or once after all updates of ``Agent.update``."""
+    cfg = example.parse_config(
+        [*SMALL, "--variant", "her", "--target-update", target_update, "--logdir", str(tmp_path)]
+    )
+    env = example.make_env(cfg.env)
+    agent = example.Agent(cfg, env)
+    agent.rb.extend(env.rollout(cfg.max_episode_steps, break_when_any_done=False).unsqueeze(0))
+    env.close()
+
+    def flat(params):
+        return torch.cat([v.detach().flatten() for v in params.values(True, True)])
+
+    target_before = flat(agent.loss.target_value_network_params)
+    agent.update(3)
+    online_after = flat(agent.loss.value_network_params)
+    target_after = flat(agent.loss.target_value_network_params)
+    assert not torch.allclose(online_after, target_before)  # the critic has learnt
+    # one soft update with the final online weights, or three along the way
+    once = cfg.polyak * target_before + (1 - cfg.polyak) * online_after
+    assert torch.allclose(target_after, once) == (target_update == "episode")

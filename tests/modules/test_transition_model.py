@@ -1,5 +1,8 @@
 """Tests for torchrl_oc.modules.transition_model.GaussianTransitionModel."""
 
+import copy
+import pickle
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -20,10 +23,13 @@ def _td(batch, obs_dim=25, act_dim=4, seed=0):
     )
 
 
+@pytest.mark.parametrize("variance_head", ["shared", "spectral"])
 @pytest.mark.parametrize("input_norm", ["batchnorm", "running", None])
 @pytest.mark.parametrize("batch", [(), (6,), (2, 3, 4)])
-def test_shapes_any_batch(input_norm, batch):
-    model = GaussianTransitionModel(25, 4, 3, num_cells=16, depth=2, input_norm=input_norm)
+def test_shapes_any_batch(input_norm, batch, variance_head):
+    model = GaussianTransitionModel(
+        25, 4, 3, num_cells=16, depth=2, input_norm=input_norm, variance_head=variance_head
+    )
     model.eval()
     td = model(_td(batch))
     assert td["loc"].shape == (*batch, 3) and td["scale"].shape == (*batch, 3)
@@ -157,8 +163,9 @@ def test_float64_input_accepted():
     assert model(td)["loc"].dtype == torch.float32
 
 
-def test_gradients_reach_all_layers():
-    model = GaussianTransitionModel(25, 4, 3, num_cells=8, depth=2)
+@pytest.mark.parametrize("variance_head", ["shared", "spectral"])
+def test_gradients_reach_all_layers(variance_head):
+    model = GaussianTransitionModel(25, 4, 3, num_cells=8, depth=2, variance_head=variance_head)
     td = model(_td((16,)))
     (td["loc"].sum() + td["scale"].sum()).backward()
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in model.parameters())
@@ -178,5 +185,35 @@ def test_bad_inputs():
         GaussianTransitionModel(25, 4, 3, min_var=1.0, max_var=0.5)
     with pytest.raises(ValueError, match="target_dim"):
         GaussianTransitionModel(25, 4, 0)
+    with pytest.raises(ValueError, match="variance_head must be one of"):
+        GaussianTransitionModel(25, 4, 3, variance_head="separate")
+    with pytest.raises(ValueError, match="depth >= 1"):
+        GaussianTransitionModel(25, 4, 3, depth=0, variance_head="spectral")
     with pytest.raises(ValueError, match="out_keys"):
         GaussianTransitionModel(25, 4, 3, out_keys=("loc",))
+
+
+def test_spectral_variance_head():
+    torch.manual_seed(0)
+    model = GaussianTransitionModel(25, 4, 3, num_cells=32, depth=2, variance_head="spectral")
+    # the offset gives variance 1 where the variance layer outputs 0 (its bias starts at 0)
+    unit = torch.nn.functional.softplus(torch.tensor(model.var_offset)) + model.min_var
+    assert float(unit) == pytest.approx(1.0)
+    assert (model.var_head.bias == 0).all()
+
+    model = GaussianTransitionModel(25, 4, 3, num_cells=32, depth=2, variance_head="spectral")
+    with torch.no_grad():
+        model.var_head.weight.mul_(50.0)
+    model.train()
+    for _ in range(20):  # power iterations run in training-mode forwards
+        model(_td((64,)))
+    sigma = torch.linalg.matrix_norm(model.var_head.normalized_weight().detach(), ord=2)
+    assert sigma == pytest.approx(1.0, abs=1e-2)  # 50x the orthogonal weight, normalised back
+
+    clone = GaussianTransitionModel(25, 4, 3, num_cells=32, depth=2, variance_head="spectral")
+    clone.load_state_dict(model.state_dict())  # the singular-vector estimate travels with it
+    assert torch.equal(clone.var_head.u, model.var_head.u)
+    pickle.loads(pickle.dumps(model))  # collector workers receive the model pickled
+    copy.deepcopy(model)
+    td = _td((7,))
+    torch.testing.assert_close(clone.eval()(td.clone())["scale"], model.eval()(td.clone())["scale"])

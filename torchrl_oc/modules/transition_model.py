@@ -8,6 +8,7 @@ and variance an MLP predicts from the concatenated ``[s, a]``, trained by maximu
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Literal
 
@@ -23,7 +24,35 @@ from torchrl.modules import MLP
 __all__ = ["GaussianTransitionModel"]
 
 _INPUT_NORMS = ("batchnorm", "running", None)
+_VARIANCE_HEADS = ("shared", "spectral")
 _INPLACE_ACTIVATIONS = {nn.Tanh: torch.tanh_, nn.ReLU: torch.relu_, nn.Sigmoid: torch.sigmoid_}
+
+
+class _SpectralNormLinear(nn.Linear):
+    """``nn.Linear`` with its weight divided by its largest singular value (Miyato et al. 2018).
+
+    One power iteration per training-mode forward updates the singular-vector estimate ``u``, as
+    :func:`torch.nn.utils.parametrizations.spectral_norm` does. That torch utility is not used:
+    parametrized modules cannot be pickled, and the CAI model travels to collector worker
+    processes inside the exploration policy.
+    """
+
+    def __init__(self, in_features: int, out_features: int) -> None:
+        super().__init__(in_features, out_features)
+        self.register_buffer("u", F.normalize(torch.randn(out_features), dim=0))
+
+    def normalized_weight(self) -> torch.Tensor:
+        weight = self.weight
+        if self.training:
+            with torch.no_grad():
+                v = F.normalize(weight.t() @ self.u, dim=0, eps=1e-12)
+                self.u.copy_(F.normalize(weight @ v, dim=0, eps=1e-12))
+        v = F.normalize(weight.t() @ self.u, dim=0, eps=1e-12).detach()
+        sigma = self.u @ weight @ v
+        return weight / sigma
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.linear(x, self.normalized_weight(), self.bias)
 
 
 class GaussianTransitionModel(TensorDictModuleBase):
@@ -43,6 +72,15 @@ class GaussianTransitionModel(TensorDictModuleBase):
     activation_class=nn.Tanh, input_norm="batchnorm"``; influence-detection study ``depth=3,
     num_cells=256, activation_class=nn.ReLU``.
 
+    The variance comes from one of two heads. ``"shared"``: the MLP's last layer outputs the mean
+    and the raw variance together. ``"spectral"`` (the authors' RL release, ``martius-lab/cid-in-rl``
+    ``GaussianLikelihoodHead`` with ``use_spectral_norm_var``): separate mean and variance layers on
+    the last hidden features, spectral normalisation
+    (Miyato et al. 2018, one power iteration per training step) on the variance layer and an offset
+    that makes the initial variance 1. Bounding how fast the log-variance can change between states
+    keeps it from collapsing on static states, where a tiny variance turns small action-dependent
+    errors of the mean into spurious influence (``benchmarks/results/cai_variance_head.json``).
+
     Input normalisation (on the concatenated input) is updated in training mode only and applied
     as fixed per-feature statistics in eval mode, so put the model in ``eval()`` to score states
     (:class:`~torchrl_oc.cai.scorer.CAIScorer` does this itself).
@@ -61,6 +99,7 @@ class GaussianTransitionModel(TensorDictModuleBase):
             updated on every training-mode forward) or ``None``.
         min_var (float): variance floor. Defaults to 1e-8.
         max_var (float): variance ceiling. Defaults to 200.
+        variance_head (str): ``"shared"`` (default) or ``"spectral"``, see above.
         observation_key (NestedKey): observation input key. Defaults to ``"observation"``.
         action_key (NestedKey): action input key. Defaults to ``"action"``.
         out_keys (sequence of two NestedKey): where the mean and the standard deviation are
@@ -92,6 +131,7 @@ class GaussianTransitionModel(TensorDictModuleBase):
         input_norm: Literal["batchnorm", "running"] | None = "batchnorm",
         min_var: float = 1e-8,
         max_var: float = 200.0,
+        variance_head: Literal["shared", "spectral"] = "shared",
         observation_key: NestedKey = "observation",
         action_key: NestedKey = "action",
         out_keys: Sequence[NestedKey] = ("loc", "scale"),
@@ -109,6 +149,14 @@ class GaussianTransitionModel(TensorDictModuleBase):
             raise ValueError(f"depth must be a non-negative int, got {depth!r}.")
         if input_norm not in _INPUT_NORMS:
             raise ValueError(f"input_norm must be one of {_INPUT_NORMS}, got {input_norm!r}.")
+        if variance_head not in _VARIANCE_HEADS:
+            raise ValueError(
+                f"variance_head must be one of {_VARIANCE_HEADS}, got {variance_head!r}."
+            )
+        if variance_head == "spectral" and depth < 1:
+            raise ValueError(
+                "variance_head='spectral' needs depth >= 1 (its heads read hidden features)."
+            )
         if not 0.0 < min_var < max_var:
             raise ValueError(
                 f"Need 0 < min_var < max_var, got min_var={min_var}, max_var={max_var}."
@@ -124,6 +172,7 @@ class GaussianTransitionModel(TensorDictModuleBase):
         self.min_var = float(min_var)
         self.max_var = float(max_var)
         self.input_norm = input_norm
+        self.variance_head = variance_head
         self.observation_key = observation_key
         self.action_key = action_key
         self.in_keys = [observation_key, action_key]
@@ -136,17 +185,32 @@ class GaussianTransitionModel(TensorDictModuleBase):
             self.norm = RunningMeanStd(shape=(in_dim,))
         else:
             self.norm = nn.Identity()
-        self.mlp = MLP(
-            in_features=in_dim,
-            out_features=2 * target_dim,
-            depth=depth,
-            num_cells=num_cells,
-            activation_class=activation_class,
-        )
-        for layer in self.mlp.modules():
+        if variance_head == "shared":
+            self.mlp = MLP(
+                in_features=in_dim,
+                out_features=2 * target_dim,
+                depth=depth,
+                num_cells=num_cells,
+                activation_class=activation_class,
+            )
+        else:  # the hidden layers only; the two heads read their activated output
+            self.mlp = MLP(
+                in_features=in_dim,
+                out_features=num_cells,
+                depth=depth - 1,
+                num_cells=num_cells,
+                activation_class=activation_class,
+                activate_last_layer=True,
+            )
+            self.mean_head = nn.Linear(num_cells, target_dim)
+            self.var_head = _SpectralNormLinear(num_cells, target_dim)
+        for layer in self.modules():
             if isinstance(layer, nn.Linear):
                 nn.init.orthogonal_(layer.weight)
                 nn.init.zeros_(layer.bias)
+        if variance_head == "spectral":
+            # softplus(offset) + min_var = 1: unit initial variance
+            self.var_offset = math.log(math.expm1(1.0 - self.min_var))
 
     def _normalize(self, x: torch.Tensor) -> torch.Tensor:
         if isinstance(self.norm, RunningMeanStd):
@@ -204,7 +268,7 @@ class GaussianTransitionModel(TensorDictModuleBase):
                 f"Observation batch shape {tuple(observation.shape[:-1])} and action batch shape "
                 f"{tuple(action.shape[:-1])} do not broadcast."
             ) from err
-        dtype = self.mlp[0].weight.dtype
+        dtype = (self.mean_head if self.variance_head == "spectral" else self.mlp[0]).weight.dtype
         x = torch.cat(
             (
                 observation.to(dtype).expand(*batch, self.observation_dim),
@@ -213,6 +277,8 @@ class GaussianTransitionModel(TensorDictModuleBase):
             dim=-1,
         ).reshape(-1, self.observation_dim + self.action_dim)
         out = self._run_mlp(self._normalize(x))
+        if self.variance_head == "spectral":
+            out = torch.cat((self.mean_head(out), self.var_head(out) + self.var_offset), dim=-1)
         loc, raw_var = out.to(torch.promote_types(out.dtype, torch.float32)).chunk(2, dim=-1)
         var = (F.softplus(raw_var) + self.min_var).clamp(self.min_var, self.max_var)
         return loc.reshape(*batch, self.target_dim), var.sqrt().reshape(*batch, self.target_dim)
