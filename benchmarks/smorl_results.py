@@ -29,7 +29,7 @@ from torchrl_oc.smorl.plot import plot_distance_runs
 from torchrl_oc.utils import ProgressLog
 
 OUT = Path(__file__).resolve().parent / "results" / "smorl"
-FILES = ("progress.csv", "progress.png", "config.json", "command.txt", "summary.json")
+FILES = ("progress.csv", "progress.png", "config.json", "command.txt", "summary.json", "ood.json")
 
 
 def run_name(config: dict) -> str:
