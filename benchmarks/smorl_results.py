@@ -7,7 +7,8 @@ The runs are long and live outside the repository (checkpoints stay out of git):
 
 For every run directory found (``<root>/<name>/seed<k>/`` with a ``progress.csv``) this copies
 ``progress.csv``, ``progress.png``, ``config.json``, ``command.txt`` (and ``summary.json`` of a
-finished run) to ``benchmarks/results/smorl/<representation>_<policy>_<n>obj/seed<k>/`` (the
+finished run, ``ood.json`` of ``benchmarks/smorl_eval_ood.py`` and ``training_subgoals.json`` of
+``benchmarks/smorl_training_subgoals.py`` where present) to ``benchmarks/results/smorl/<representation>_<policy>_<n>obj/seed<k>/`` (the
 folder name comes from the run's ``config.json``; ``_eval<m>obj`` is added when it was evaluated
 on another number of objects), draws one overlay PNG per number of training objects with the
 passive-policy lines (:func:`torchrl_oc.smorl.plot.plot_distance_runs`) and writes
@@ -29,7 +30,15 @@ from torchrl_oc.smorl.plot import plot_distance_runs
 from torchrl_oc.utils import ProgressLog
 
 OUT = Path(__file__).resolve().parent / "results" / "smorl"
-FILES = ("progress.csv", "progress.png", "config.json", "command.txt", "summary.json", "ood.json")
+FILES = (
+    "progress.csv",
+    "progress.png",
+    "config.json",
+    "command.txt",
+    "summary.json",
+    "ood.json",
+    "training_subgoals.json",
+)
 
 
 def run_name(config: dict) -> str:

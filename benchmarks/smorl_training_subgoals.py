@@ -1,0 +1,72 @@
+"""How well a SMORL run solves its own training sub-goals, from the replay buffer of a checkpoint.
+
+Each training episode of ``examples/smorl.py --policy attention`` pursues one imagined goal
+slot (the arm or one puck) for H steps. The stored transitions keep the episode's original goal
+and the env reward (eq. 7), so the buffer shows, in collection order, the distance of the goal
+object to its goal at the first and the last step of every episode, separately for arm goals
+(reaching) and puck goals (pushing)::
+
+    python benchmarks/smorl_training_subgoals.py ~/torchrl_oc_runs/smorl/gt_attention_3obj/seed0
+
+Writes ``training_subgoals.json`` into the run directory: per block of ``--block`` episodes the
+mean start / final distance and the share solved (final distance < the run's solved
+threshold), for arm and puck goals. (Episodes overwritten by a full buffer are not counted.)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run_dir", type=Path)
+    parser.add_argument("--block", type=int, default=250)
+    args = parser.parse_args()
+    config = json.loads((args.run_dir / "config.json").read_text())
+    if config["policy"] != "attention":
+        sys.exit("Only SMORL (attention) runs train on sub-goals.")
+    horizon = int(config["horizon"]) or (20 if config["mode"] == "rearrange" else 15)
+    threshold = float(config["solved_threshold"])
+    state = torch.load(args.run_dir / "checkpoint" / "state.pt", weights_only=False)
+    steps = int(state["run"]["env_steps"])
+    storage = TensorDict.load_memmap(args.run_dir / "checkpoint" / "replay_buffer" / "storage")
+    n = min(steps, storage.shape[0]) // horizon * horizon
+    if steps > storage.shape[0]:
+        sys.exit("The buffer has wrapped around: episode order is lost.")
+    data = storage[:n]
+    reward = data["next", "reward"].reshape(-1, horizon)
+    start, final = -reward[:, 0], -reward[:, -1]
+    is_arm = data["goal", "what"].argmax(-1).reshape(-1, horizon)[:, 0] == 0
+    blocks = []
+    for lo in range(0, reward.shape[0], args.block):
+        sl = slice(lo, lo + args.block)
+        row = {"episodes": [lo, min(lo + args.block, reward.shape[0])]}
+        for name, mask in (("arm", is_arm[sl]), ("puck", ~is_arm[sl])):
+            s, f = start[sl][mask], final[sl][mask]
+            row[name] = {
+                "n": int(mask.sum()),
+                "start_distance": round(float(s.mean()), 4) if mask.any() else None,
+                "final_distance": round(float(f.mean()), 4) if mask.any() else None,
+                "solved": round(float((f < threshold).float().mean()), 3) if mask.any() else None,
+            }
+        blocks.append(row)
+        print(json.dumps(row), flush=True)
+    out = {
+        "command": "python benchmarks/smorl_training_subgoals.py " + " ".join(sys.argv[1:]),
+        "horizon": horizon,
+        "solved_threshold": threshold,
+        "env_steps": steps,
+        "blocks": blocks,
+    }
+    (args.run_dir / "training_subgoals.json").write_text(json.dumps(out, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
