@@ -10,6 +10,12 @@ At the end it writes ``slots.pt`` (:func:`torchrl_oc.modules.save_slot_model`, c
 evaluation numbers in its metadata; what ``SlotEncoderTransform.from_checkpoint`` reads) and
 ``slots.png`` (frames, reconstructions, per-slot masks).
 
+The default model is the committed recipe (``benchmarks/results/slots/command.txt``):
+``--decoder mean_colour``, a :class:`~torchrl_oc.modules.SlotSegmenter` (Slot Attention masks
+painted with each slot's mean colour, no learned decoder; minutes to train on one CPU thread).
+``--decoder pixel_mlp`` / ``broadcast8`` train the :class:`~torchrl_oc.modules.SlotAutoencoder`
+with a learned decoder instead (``pixel_mlp`` on ``--sample-pixels`` sampled pixels per image).
+
 Usage::
 
     python examples/pretrain_slots.py --logdir runs/slots/pixel --steps 6000

@@ -23,7 +23,7 @@ _spec.loader.exec_module(example)
 TINY = [
     "--image-size", "32", "--num-slots", "3", "--slot-dim", "8", "--hidden", "8",
     "--decoder-hidden", "8", "--decoder-layers", "2", "--batch-size", "4",
-    "--sample-pixels", "32", "--warmup-steps", "2", "--eval-every", "2", "--no-progress",
+    "--decoder", "pixel_mlp", "--sample-pixels", "32", "--warmup-steps", "2", "--eval-every", "2", "--no-progress",
 ]  # fmt: skip
 
 
@@ -51,8 +51,10 @@ def frames_dir(tmp_path_factory):
 
 def test_collects_trains_and_saves_a_loadable_checkpoint(tmp_path):
     logdir = tmp_path / "run"
+    i = TINY.index("--decoder")
+    tiny_default = TINY[:i] + TINY[i + 4 :]  # the default decoder, mean_colour, on whole frames
     final = example.main(
-        [*TINY, "--n-objects", "1", "2", "--train-episodes", "1", "--eval-episodes", "1",
+        [*tiny_default, "--n-objects", "1", "2", "--train-episodes", "1", "--eval-episodes", "1",
          "--episode-steps", "3", "--steps", "4", "--logdir", str(logdir)]
     )  # fmt: skip
     rows = ProgressLog.read(logdir / "progress.csv")
@@ -112,4 +114,4 @@ def test_bad_input(frames_dir, tmp_path):
     with pytest.raises(FileExistsError, match="--resume"):
         example.main([*base, "--logdir", str(tmp_path / "run")])
     with pytest.raises(ValueError, match="differ"):
-        example.main([*base, "--lr", "1e-3", "--resume", "--logdir", str(tmp_path / "run")])
+        example.main([*base, "--lr", "5e-3", "--resume", "--logdir", str(tmp_path / "run")])

@@ -50,17 +50,17 @@ class SlotTrainConfig:
 
     model: Literal["pixel", "dinosaur", "video"] = "pixel"
     """which model: only ``"pixel"`` (Slot Attention autoencoder) is implemented."""
-    num_slots: int = 6
-    """slots; 4 pucks + arm + background need 6."""
+    num_slots: int = 8
+    """slots; 4 pucks + arm + background need 6 at least, the multi-coloured arm takes more."""
     slot_dim: int = 32
     """slot and token size."""
-    hidden: int = 32
+    hidden: int = 16
     """encoder channels."""
-    encoder_strides: tuple[int, ...] = (1, 2)
+    encoder_strides: tuple[int, ...] = (1, 1)
     """one stride per 3x3 encoder convolution (the feature map is 64 / prod(strides) wide)."""
     encoder_kernel_size: int = 3
     """encoder kernel."""
-    decoder: Literal["pixel_mlp", "broadcast8", "mean_colour"] = "pixel_mlp"
+    decoder: Literal["pixel_mlp", "broadcast8", "mean_colour"] = "mean_colour"
     """``pixel_mlp``: per-pixel MLP of (slot, position), trainable on sampled pixels;
     ``broadcast8``: the paper's 8x8 broadcast + transposed convolutions (whole frames only);
     ``mean_colour``: no decoder, :class:`~torchrl_oc.modules.slot_segmenter.SlotSegmenter`
@@ -71,16 +71,16 @@ class SlotTrainConfig:
     """decoder hidden layers."""
     num_iterations: int = 3
     """Slot Attention iterations."""
-    batch_size: int = 32
+    batch_size: int = 16
     """images per step."""
-    lr: float = 4e-4
+    lr: float = 1e-3
     """peak Adam learning rate."""
-    warmup_steps: int = 500
+    warmup_steps: int = 200
     """linear warm-up steps."""
     total_steps: int = 6000
     """training steps; the learning rate decays with a cosine to 10 % of its peak at the end."""
-    sample_pixels: int = 512
-    """pixels per image in the reconstruction loss (0: the whole frame)."""
+    sample_pixels: int = 0
+    """pixels per image in the reconstruction loss (0: the whole frame; > 0 needs pixel_mlp)."""
     fg_fraction: float = 0.5
     """share of the sampled pixels drawn in proportion to their distance from the background
     (whole frames: each pixel's loss weight is ``1 - f + f * d / mean(d)``, d that distance)."""
@@ -137,9 +137,12 @@ def build_slot_model(
     """The :class:`~torchrl_oc.modules.SlotAutoencoder` (or ``SlotSegmenter``) ``cfg`` describes.
 
     Examples:
-        >>> model = build_slot_model(SlotTrainConfig(slot_dim=8, hidden=8, decoder_hidden=8), 16)
+        >>> cfg = SlotTrainConfig(decoder="pixel_mlp", encoder_strides=(1, 2), slot_dim=8, hidden=8)
+        >>> model = build_slot_model(cfg, 16)
         >>> model.decoder.pointwise, model.encoder.output_size(16, 16)
         (True, (8, 8))
+        >>> type(build_slot_model(SlotTrainConfig(slot_dim=8, hidden=8), 16)).__name__  # default
+        'SlotSegmenter'
     """
     cfg.check()
     if cfg.decoder == "mean_colour":
