@@ -183,10 +183,10 @@ def sampler_speed() -> list[str]:
     ]
 
 
-def model_update() -> list[str]:
-    data = _load("cai_model_update.json")
+def model_update(name: str = "cai_model_update.json", note: str = "") -> list[str]:
+    data = _load(name)
     if data is None:
-        return _missing("cai_model_update.json")
+        return _missing(name)
     rows = []
     for name, res in data["results"].items():
         det = res["detection"]
@@ -199,13 +199,114 @@ def model_update() -> list[str]:
     return [
         f"**CAI model update** ({setup['model']}, batch {setup['batch_size']}, "
         f"{setup['steps']} steps on {setup['train_transitions']:,} FetchPickAndPlace "
-        f"transitions, {data['threads']} thread), `{data['command']}`:",
+        f"transitions, {data['threads']} thread, load {data['load_before'][0]:.1f} at the start), "
+        f"`{data['command']}`:{note}",
         "",
         "| training | ms / update | held-out NLL | AUC / AP (fp32 scoring) | AUC / AP (bf16 scoring) |",
         "|---|---|---|---|---|",
         *rows,
         "",
     ]
+
+
+def variance_head() -> list[str]:
+    return model_update(
+        "cai_variance_head.json",
+        " `spectral` is the authors' released variance head (separate spectral-norm variance "
+        "layer), the default of `examples/cai_ddpg_her.py` since this comparison; the timings "
+        "were taken while three other jobs shared the 2 cores, so only the quality columns "
+        "compare.",
+    )
+
+
+def object_discovery() -> list[str]:
+    data = _load("object_discovery.json")
+    if data is None:
+        return _missing("object_discovery.json")
+    res, cfg, held = data["results"], data["config"], data["held_out"]
+    columns = [k for k in ("block_pattern", "pixel_model", "pixel_model_recurrent") if k in res]
+    metrics = (
+        ("fg_ari", "image FG-ARI", ".3f"),
+        ("mbo", "image mBO", ".3f"),
+        ("video_fg_ari", "video FG-ARI", ".3f"),
+        ("video_mbo", "video mBO", ".3f"),
+        ("where_error_px", "`where` error (px)", ".1f"),
+        ("what_reid", "`what` re-identification", ".3f"),
+        ("what_reid_moved", "`what` re-id, pucks moved > 3 px", ".3f"),
+    )
+    targets = data.get("targets", {})
+    lines = [
+        f"**Object discovery** (`SlotSegmenter`: Slot Attention masks painted with each slot's mean "
+        f"colour, {cfg['num_slots']} slots, {data['steps']} steps on 1 CPU thread, checkpoint "
+        f"`{data['checkpoint']}`; held-out MultiObjectRearrange episodes with "
+        f"{', '.join(map(str, held['n_objects']))} pucks, {held['episodes_per_count']} x "
+        f"{held['episode_steps']} frames each, {held['image_size']}x{held['image_size']}, camera "
+        f"zoom {held['camera_zoom']}), `python benchmarks/object_discovery.py`; commands in "
+        "`benchmarks/results/slots/command.txt`:",
+        "",
+        "| metric | " + " | ".join(c.replace("_", " ") for c in columns) + " | target |",
+        "|---|" + "---|" * len(columns) + "---|",
+    ]
+    for key, label, spec in metrics:
+        t = targets.get(key)
+        target = "-" if t is None else f"{t['target']} ({'met' if t['met'] else 'missed'})"
+        values = " | ".join(_fmt(res[c].get(key), spec) for c in columns)
+        lines.append(f"| {label} | {values} | {target} |")
+    pixel = res.get("pixel_model", {})
+    latency = targets.get("latency_ms")
+    lines += [
+        "",
+        f"Encoding latency {_fmt(pixel.get('latency_ms'), '.1f')} ms per 64x64 frame "
+        f"(`SlotEncoderTransform`, batch 1; target {latency['target'] if latency else '-'}); "
+        f"training {_fmt(pixel.get('train_images_per_s_run'), '.1f')} images/s. "
+        "_pixel model recurrent_ carries the slots from frame to frame. Targets met: "
+        f"{sum(t['met'] for t in targets.values())} of {len(targets)}.",
+        "",
+    ]
+    return lines
+
+
+def smorl() -> list[str]:
+    data = _load("smorl/summary.json")
+    if data is None:
+        return _missing("smorl/summary.json")
+    lines = [
+        "**SMORL, ground truth** (`examples/smorl.py`, SAC on MultiObjectRearrange, one seed each; "
+        "average final object distance over evaluation episodes by sub-goal composition, against "
+        "the passive policy on the same episodes; runs in `benchmarks/results/smorl/`), "
+        f"`{data['command']}`:",
+        "",
+        "| run | env steps | updates (batch, per env step) | final distance / passive (last) "
+        "| per evaluation | success | env steps/s | updates/s |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for run in data["runs"]:
+        steps = f"{run['env_steps']:,}" + (
+            f" of {run['target_env_steps']:,} (partial)" if run["partial"] else ""
+        )
+        per_eval = ", ".join(f"{r:.2f}" for _, r in run["ratio_to_passive_per_eval"])
+        lines.append(
+            f"| {run['name']} | {steps} | {run['updates']:,} ({run['batch_size']}, "
+            f"{run['utd']:g}) | {_fmt(run['last_avg_final_distance'], '.3f')} / "
+            f"{_fmt(run['last_passive_distance'], '.3f')} = "
+            f"{_fmt(run['last_ratio_to_passive'])} | {per_eval} | "
+            f"{_fmt(run['last_success_rate'])} | {run['env_steps_per_s']:.1f} | "
+            f"{run['updates_per_s']:.1f} |"
+        )
+    ratio = {run["name"]: run["last_ratio_to_passive"] for run in data["runs"]}
+    gt3 = ratio.get("gt_attention_3obj")
+    verdict = (
+        "no 3-object SMORL run yet"
+        if gt3 is None
+        else f"{'met' if gt3 <= 0.5 else 'not met'} ({gt3:.2f})"
+    )
+    lines += [
+        "",
+        f"Target: GT SMORL on 3 objects at <= 0.50 of passive while flat SAC stays near 1: "
+        f"{verdict}; the paper trains 3-4 x 10^5 env steps.",
+        "",
+    ]
+    return lines
 
 
 def render() -> str:
@@ -215,8 +316,11 @@ def render() -> str:
         influence_detection_other_seeds,
         scoring_speed,
         model_update,
+        variance_head,
         sampler_speed,
         cai_rl,
+        object_discovery,
+        smorl,
         env_throughput,
     ):
         lines += section()
