@@ -237,6 +237,8 @@ def main(argv=None) -> dict:
     model, meta = load_slot_model(args.checkpoint)
     size = meta["build_kwargs"]["image_size"][0]
     env_kwargs = {"image_size": size, "camera_zoom": meta.get("camera_zoom", 1.0)}
+    if meta.get("robot_rgba") is not None:  # the scenes the encoder was trained on
+        env_kwargs["robot_rgba"] = tuple(meta["robot_rgba"])
     frames = collect_slot_frames(
         (2, 3, 4), episodes=args.episodes, steps=args.episode_steps, seed=2, env_kwargs=env_kwargs
     )

@@ -38,8 +38,6 @@ import dataclasses
 import functools
 import json
 import math
-import shutil
-import sys
 import time
 from pathlib import Path
 
@@ -65,6 +63,12 @@ from torchrl_oc.modules import GaussianTransitionModel, GoalConditionedMLP, Runn
 from torchrl_oc.objectives import GoalDDPGLoss, TransitionModelLoss
 from torchrl_oc.utils import ProgressLog, evaluate_goal_policy
 from torchrl_oc.utils.plot import plot_runs
+from torchrl_oc.utils.run_dir import (
+    load_checkpoint,
+    parse_dataclass,
+    prepare_logdir,
+    save_checkpoint,
+)
 
 VARIANTS = ("her", "per", "bonus", "act", "prio", "all", "intrinsic")
 CAI_VARIANTS = ("bonus", "act", "prio", "all", "intrinsic")
@@ -151,15 +155,10 @@ class Config:
 
 
 def parse_config(argv: list[str] | None = None) -> Config:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    types = {"int": int, "float": float, "str": str, "Path": Path}
-    for field in dataclasses.fields(Config):
-        flag = f"--{field.name.replace('_', '-')}"
-        if field.type == "bool":
-            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=field.default)
-        else:
-            parser.add_argument(flag, type=types[field.type], default=field.default)
-    cfg = Config(**vars(parser.parse_args(argv)))
+    return parse_dataclass(Config, argv, description=__doc__.splitlines()[0], check=check_config)
+
+
+def check_config(cfg: Config, parser: argparse.ArgumentParser) -> None:
     if cfg.variant not in VARIANTS:
         parser.error(f"unknown --variant {cfg.variant!r}; choose one of {', '.join(VARIANTS)}")
     if cfg.env not in GOAL_ENVS:
@@ -173,7 +172,6 @@ def parse_config(argv: list[str] | None = None) -> Config:
     for name in ("episodes", "num_workers", "eval_episodes", "eval_every", "updates_per_episode"):
         if getattr(cfg, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(cfg, name)}")
-    return cfg
 
 
 def env_factory(cfg: Config):
@@ -362,56 +360,6 @@ class Agent:
             self.cai.scorer.generator.set_state(state["scorer_rng"])
 
 
-def save_checkpoint(path: Path, agent: Agent, run_state: dict) -> None:
-    """Write the checkpoint to a fresh folder, then swap it in (a kill never leaves half)."""
-    tmp = path.with_name(path.name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    agent.rb.dumps(tmp / "replay_buffer")
-    torch.save(
-        {"agent": agent.state_dict(), "run": run_state, "torch_rng": torch.get_rng_state()},
-        tmp / "state.pt",
-    )
-    old = path.with_name(path.name + ".old")
-    if path.exists():
-        path.rename(old)
-    tmp.rename(path)
-    shutil.rmtree(old, ignore_errors=True)
-
-
-def load_checkpoint(path: Path, agent: Agent, state: dict) -> None:
-    agent.rb.loads(path / "replay_buffer")
-    agent.load_state_dict(state["agent"])
-    torch.set_rng_state(state["torch_rng"])
-
-
-def prepare_logdir(cfg: Config) -> None:
-    """Check ``--resume`` against the saved config, or refuse to overwrite another run."""
-    config_path = cfg.logdir / "config.json"
-    current = {k: str(v) for k, v in dataclasses.asdict(cfg).items()}
-    if cfg.resume:
-        if not (cfg.logdir / "checkpoint" / "state.pt").exists():
-            raise SystemExit(f"--resume: no checkpoint in {cfg.logdir / 'checkpoint'}.")
-        saved = json.loads(config_path.read_text())
-        differ = {
-            k: (saved.get(k), v)
-            for k, v in current.items()
-            if k not in RESUMABLE and saved.get(k) != v
-        }
-        if differ:
-            raise SystemExit(
-                f"--resume: {cfg.logdir} holds a run of another config; differing options "
-                f"(saved, now): {differ}. Use another --logdir or the saved options."
-            )
-    elif (cfg.logdir / "progress.csv").exists():
-        raise SystemExit(
-            f"{cfg.logdir} already holds a run; pass --resume to continue it or pick a new --logdir."
-        )
-    cfg.logdir.mkdir(parents=True, exist_ok=True)
-    config_path.write_text(json.dumps(current, indent=2) + "\n")
-    (cfg.logdir / "command.txt").write_text(" ".join(["python", *sys.argv]) + "\n")
-
-
 def make_collector(cfg: Config, agent: Agent, episodes_done: int):
     steps = cfg.max_episode_steps
     remaining = cfg.episodes - episodes_done
@@ -435,7 +383,7 @@ def main(argv: list[str] | None = None) -> dict:
     cfg = parse_config(argv)
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
-    prepare_logdir(cfg)
+    prepare_logdir(cfg, cfg.logdir, cfg.resume, RESUMABLE)
     eval_env = make_env(cfg.env)
     agent = Agent(cfg, eval_env)
     run = {"episodes": 0, "env_steps": 0, "updates": 0, "wall_time_s": 0.0, "rows": []}
@@ -445,7 +393,8 @@ def main(argv: list[str] | None = None) -> dict:
         run = state["run"]
     collector = make_collector(cfg, agent, run["episodes"])
     if state is not None:  # after building the collector, which may draw random numbers
-        load_checkpoint(checkpoint, agent, state)
+        load_checkpoint(checkpoint, {"replay_buffer": agent.rb})
+        agent.load_state_dict(state["agent"])
     collector.set_seed(cfg.seed + 1000 * run["episodes"])
     log = ProgressLog(cfg.logdir / "progress.csv", COLUMNS, rows=run["rows"])
     start = time.perf_counter() - run["wall_time_s"]
@@ -489,7 +438,9 @@ def main(argv: list[str] | None = None) -> dict:
             run["episodes"] % cfg.checkpoint_every < n_episodes or run["episodes"] >= cfg.episodes
         ):
             run["wall_time_s"] = time.perf_counter() - start
-            save_checkpoint(checkpoint, agent, run)
+            save_checkpoint(
+                checkpoint, {"replay_buffer": agent.rb}, {"agent": agent.state_dict(), "run": run}
+            )
             collector.set_seed(cfg.seed + 1000 * run["episodes"])  # as a resumed run does
         if run["episodes"] >= cfg.episodes:
             break

@@ -91,6 +91,14 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--image-size", type=int, default=64)
     p.add_argument("--camera-zoom", type=float, default=1.25)
     p.add_argument(
+        "--robot-rgba",
+        type=float,
+        nargs=4,
+        default=None,
+        metavar=("R", "G", "B", "A"),
+        help="draw the robot in this one colour (MultiObjectRearrange(robot_rgba=...))",
+    )
+    p.add_argument(
         "--frames",
         type=Path,
         default=None,
@@ -132,6 +140,8 @@ def get_frames(args: argparse.Namespace):
     if args.frames is not None:
         raise FileNotFoundError(f"--frames {args.frames} lacks train.pt and eval.pt.")
     env_kwargs = {"image_size": args.image_size, "camera_zoom": args.camera_zoom}
+    if args.robot_rgba is not None:
+        env_kwargs["robot_rgba"] = tuple(args.robot_rgba)
     common = dict(steps=args.episode_steps, env_kwargs=env_kwargs)
     ev = collect_slot_frames(args.n_objects, episodes=args.eval_episodes, seed=1, **common)
     tr = collect_slot_frames(args.n_objects, episodes=args.train_episodes, seed=0, **common)
@@ -247,6 +257,7 @@ def main(argv=None) -> dict:
         eval={k: final[k] for k in ("fg_ari", "mbo", "video_fg_ari", "mse", "puck_mse")},
         steps=step,
         camera_zoom=args.camera_zoom,
+        robot_rgba=args.robot_rgba,
     )
     save_slot_figure(args.logdir / "slots.png", model, held_out, seed=cfg.seed)
     return final

@@ -313,6 +313,28 @@ class TestRendering:
         fovy = model.cam_fovy[model.camera("top_perspective").id]
         np.testing.assert_allclose(np.tan(np.deg2rad(fovy) / 2), np.tan(np.deg2rad(22.5)) / 2)
 
+    def test_robot_rgba_paints_the_robot_only(self):
+        kwargs = dict(from_pixels=True, segmentation=True, goal_pixels=False)
+        plain = MultiObjectRearrangeEnv(2, **kwargs)
+        painted = MultiObjectRearrangeEnv(2, robot_rgba=(0.08, 0.08, 0.08, 1.0), **kwargs)
+        plain.set_seed(3)
+        painted.set_seed(3)
+        a, b = plain.reset(), painted.reset()
+        assert torch.equal(a["segmentation"], b["segmentation"])  # same scene, same layout
+        robot = b["segmentation"] == 3
+        rgb_a, rgb_b = a["pixels"][robot].float(), b["pixels"][robot].float()
+        # Fetch's arm spans greys, white and blue; the painted one is uniformly dark
+        assert rgb_a.std(0).max() > 40 and rgb_b.std(0).max() < 15 and rgb_b.max() < 60
+        assert torch.equal(a["pixels"][~robot], b["pixels"][~robot])
+        assert torch.equal(a["observation"], b["observation"])  # physics unchanged
+        plain.close()
+        painted.close()
+
+    @pytest.mark.parametrize("rgba", [(0.1, 0.1, 0.1), (0.1, 0.1, 0.1, 2.0), "black"])
+    def test_robot_rgba_bad_input(self, rgba):
+        with pytest.raises(ValueError, match=r"robot_rgba must be 4 floats .* in \[0, 1\]"):
+            MultiObjectRearrangeEnv(2, robot_rgba=rgba)
+
     def test_goal_hides_arm(self, pixel_env):
         td = pixel_env.reset()
         assert (td["segmentation"] == 4).any()

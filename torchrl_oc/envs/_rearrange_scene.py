@@ -28,6 +28,7 @@ Examples:
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from typing import Literal
 
 import gymnasium_robotics
@@ -178,6 +179,19 @@ def build_rearrange_spec(
     return spec
 
 
+def check_rgba(rgba: Sequence[float], name: str = "robot_rgba") -> np.ndarray:
+    """``rgba`` as a float array of 4 values in [0, 1], or a ``ValueError`` naming ``name``."""
+    try:
+        out = np.asarray(rgba, dtype=np.float64)
+    except (TypeError, ValueError):
+        out = np.empty(0)
+    if out.shape != (4,) or not np.isfinite(out).all() or (out < 0).any() or (out > 1).any():
+        raise ValueError(
+            f"{name} must be 4 floats (red, green, blue, alpha) in [0, 1], got {rgba!r}."
+        )
+    return out
+
+
 class RearrangeSim:
     """The MultiObjectRearrange simulation: Fetch arm on mocap, ``n_objects`` pucks.
 
@@ -285,6 +299,28 @@ class RearrangeSim:
         d.qvel[:] = 0.0
         d.time = 0.0
         mujoco.mj_forward(m, d)
+
+    def paint_robot(self, rgba: Sequence[float]) -> None:
+        """Render every robot geom in one matte colour ``rgba`` (4 floats in [0, 1]).
+
+        Fetch's arm is drawn in several greys, white and blue; one colour makes it one
+        colour-uniform region for slot encoders. The materials the robot uses (and no other
+        geom does) get ``rgba``, no texture and no specular highlight. Physics is unchanged.
+        """
+        rgba = check_rgba(rgba)
+        m = self.model
+        robot = self.geom_labels == self.n_objects + 1
+        robot_mats = set(m.geom_matid[robot].tolist()) - {-1}
+        other_mats = set(m.geom_matid[~robot].tolist())
+        if robot_mats & other_mats:
+            raise RuntimeError(f"materials {robot_mats & other_mats} are shared with the scene.")
+        m.geom_rgba[robot] = rgba
+        for mat in robot_mats:
+            m.mat_rgba[mat] = rgba
+            m.mat_texid[mat] = -1
+            m.mat_specular[mat] = 0.0
+            m.mat_shininess[mat] = 0.0
+            m.mat_reflectance[mat] = 0.0
 
     # -- state ----------------------------------------------------------------------------
     def get_state(self) -> np.ndarray:

@@ -48,6 +48,7 @@ Examples:
 from __future__ import annotations
 
 import itertools
+from collections.abc import Sequence
 from typing import Literal
 
 import numpy as np
@@ -72,6 +73,7 @@ from torchrl_oc.envs._rearrange_scene import (
     TABLE_HALF_EXTENT,
     RearrangeSim,
     SceneRenderer,
+    check_rgba,
     observation_slices,
 )
 from torchrl_oc.envs._rendering import check_gl_backend, close_at_exit
@@ -144,6 +146,10 @@ class MultiObjectRearrangeEnv(EnvBase):
             centre and ``"top_perspective"`` gets ``tan(fovy / 2)`` divided by it. 1.25 still
             shows the whole object area (x 1.15-1.45, y 0.5-1.0) and makes a puck 1.6x as
             many pixels (for slot encoders, which find small objects hard).
+        robot_rgba: draw the whole robot in this one matte colour (4 floats in [0, 1], for
+            example ``(0.08, 0.08, 0.08, 1)``) instead of Fetch's greys, white and blue;
+            ``None`` (default) keeps Fetch's look. A one-coloured arm is one colour-uniform
+            region for slot encoders (see ``benchmarks/object_discovery.py``). Rendering only.
         goal_hide_arm: render the goal image with the robot moved out of view (default) or
             where it is at the start.
         max_episode_steps: truncation horizon; ``None`` gives ``(2 (n_objects + 1) - 1) * H``
@@ -218,6 +224,7 @@ class MultiObjectRearrangeEnv(EnvBase):
         image_size: int | tuple[int, int] = 64,
         camera: Literal["top", "top_perspective"] = "top",
         camera_zoom: float = 1.0,
+        robot_rgba: Sequence[float] | None = None,
         goal_hide_arm: bool = True,
         max_episode_steps: int | None = None,
         reward_type: Literal["sum", "mean", "sparse"] = "sum",
@@ -272,6 +279,8 @@ class MultiObjectRearrangeEnv(EnvBase):
         action_scale = check_number("action_scale", action_scale, positive=True, unit="(metres)")
         camera_zoom = check_number("camera_zoom", camera_zoom, positive=True, unit="(a factor)")
         object_range = self._check_object_range(object_range)
+        if robot_rgba is not None:
+            robot_rgba = tuple(check_rgba(robot_rgba).tolist())
         control_tol = check_number("control_tol", control_tol, non_negative=True, unit="(metres)")
         if control_gate_distance is not None:
             control_gate_distance = check_number(
@@ -330,6 +339,9 @@ class MultiObjectRearrangeEnv(EnvBase):
         )
         if camera_zoom != 1.0:
             self._zoom_cameras(camera_zoom)
+        self.robot_rgba = robot_rgba
+        if robot_rgba is not None:
+            self.sim.paint_robot(robot_rgba)
         self.control_labels = bool(control_labels)
         self.control_tol = float(control_tol)
         self.control_gate_distance = control_gate_distance

@@ -1,9 +1,9 @@
 """Run-directory plumbing of the example scripts: config dataclass -> argparse, logdir, checkpoints.
 
-The examples (``examples/smorl.py``; ``examples/cai_ddpg_her.py`` has the same logic inline)
-keep ``config.json``, ``command.txt``, ``progress.csv`` / ``progress.png`` and ``checkpoint/``
-in ``--logdir``; ``--resume`` continues a run from its checkpoint and refuses a config that
-differs in anything but the options that may change between a run and its resumption.
+The examples (``examples/smorl.py``, ``examples/cai_ddpg_her.py``) keep ``config.json``,
+``command.txt``, ``progress.csv`` / ``progress.png`` and ``checkpoint/`` in ``--logdir``;
+``--resume`` continues a run from its checkpoint and refuses a config that differs in anything
+but the options that may change between a run and its resumption.
 """
 
 from __future__ import annotations
