@@ -219,6 +219,13 @@ def variance_head() -> list[str]:
     )
 
 
+def _robot_look(held: dict) -> str:
+    rgba = held.get("robot_rgba")
+    if rgba is None:
+        return ", Fetch's own robot colours"
+    return f", robot drawn in one colour `robot_rgba={tuple(rgba)}`"
+
+
 def object_discovery() -> list[str]:
     data = _load("object_discovery.json")
     if data is None:
@@ -241,8 +248,8 @@ def object_discovery() -> list[str]:
         f"`{data['checkpoint']}`; held-out MultiObjectRearrange episodes with "
         f"{', '.join(map(str, held['n_objects']))} pucks, {held['episodes_per_count']} x "
         f"{held['episode_steps']} frames each, {held['image_size']}x{held['image_size']}, camera "
-        f"zoom {held['camera_zoom']}), `python benchmarks/object_discovery.py`; commands in "
-        "`benchmarks/results/slots/command.txt`:",
+        f"zoom {held['camera_zoom']}{_robot_look(held)}), `python benchmarks/object_discovery.py`; "
+        "commands in `benchmarks/results/slots/command.txt`:",
         "",
         "| metric | " + " | ".join(c.replace("_", " ") for c in columns) + " | target |",
         "|---|" + "---|" * len(columns) + "---|",
@@ -263,6 +270,20 @@ def object_discovery() -> list[str]:
         f"{sum(t['met'] for t in targets.values())} of {len(targets)}.",
         "",
     ]
+    other = _load("object_discovery_fetch_look.json")
+    if other is not None:
+        o, oc = other["results"]["pixel_model"], other["config"]
+        lines += [
+            f"The same model on Fetch's own robot colours ({_robot_look(other['held_out'])[2:]}; "
+            f"`{other['checkpoint']}`, {oc['num_slots']} slots, encoder strides "
+            f"{tuple(oc['encoder_strides'])}, {other['steps']} steps; "
+            "`benchmarks/results/object_discovery_fetch_look.json`): image FG-ARI "
+            f"{_fmt(o['fg_ari'], '.3f')}, mBO {_fmt(o['mbo'], '.3f')}, video FG-ARI "
+            f"{_fmt(o['video_fg_ari'], '.3f')}, `where` error {_fmt(o['where_error_px'], '.1f')} "
+            f"px, `what` re-identification {_fmt(o['what_reid'], '.3f')}, latency "
+            f"{_fmt(o.get('latency_ms'), '.1f')} ms: the multi-coloured arm takes several slots.",
+            "",
+        ]
     return lines
 
 

@@ -26,6 +26,18 @@ def test_slot_encoder_env_writes_the_same_slot_keys(encoder_32):
     env.close()
 
 
+def test_slot_encoder_env_renders_the_encoder_scenes(tmp_path):
+    model = SlotAutoencoder.build(32, 3, slot_dim=8, hidden=8, broadcast_size=8)
+    rgba = [0.08, 0.08, 0.08, 1.0]
+    path = save_slot_model(tmp_path / "s.pt", model, camera_zoom=1.25, robot_rgba=rgba)
+    env = make_smorl_env(1, representation="slots", encoder=path, max_episode_steps=3)
+    assert env.base_env.camera_zoom == 1.25 and env.base_env.robot_rgba == tuple(rgba)
+    env.close()
+    env = make_smorl_env(1, representation="slots", encoder=path, camera_zoom=1.0)
+    assert env.base_env.camera_zoom == 1.0  # an explicit option wins
+    env.close()
+
+
 def test_errors(encoder_32, tmp_path):
     with pytest.raises(ValueError, match="trained on 32x32 images, but image_size=.64, 64. was"):
         make_smorl_env(1, representation="slots", encoder=encoder_32, image_size=64)

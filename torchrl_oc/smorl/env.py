@@ -78,7 +78,9 @@ def make_smorl_env(
     Keyword Args:
         mode: ``"rearrange"`` or ``"push"``.
         representation: ``"gt"`` (:class:`~torchrl_oc.transforms.GroundTruthSlots`) or
-            ``"slots"`` (the slot encoder, from ``encoder``; renders pixels).
+            ``"slots"`` (the slot encoder, from ``encoder``; renders pixels at the encoder's
+            image size, and with the ``camera_zoom`` and ``robot_rgba`` its checkpoint records
+            unless ``env_kwargs`` set them).
         max_episode_steps (int, optional): the env's horizon (training: one sub-goal, H).
         density, reward, generator: of :class:`SMORLGoalSampler`.
         **env_kwargs: other ``MultiObjectRearrange`` options.
@@ -102,6 +104,11 @@ def make_smorl_env(
                 "encoder trained at this size."
             )
         env_kwargs["image_size"] = size
+        # render the scenes the encoder was trained on (pretrain_slots.py records them)
+        meta = getattr(slots, "checkpoint_metadata", {}) or {}
+        for option in ("camera_zoom", "robot_rgba"):
+            if meta.get(option) is not None:
+                env_kwargs.setdefault(option, meta[option])
         env_kwargs.setdefault("from_pixels", True)
         env_kwargs.setdefault("goal_pixels", True)
     base = make_env(
