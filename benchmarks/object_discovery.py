@@ -17,6 +17,9 @@ grid of masks), the committed pixel slot model and the ground-truth masks (a ref
   share of pairs where that holds for every puck (``what_reid_all``), and ``what_reid`` over
   the (pair, puck) only where the puck moved more than 3 pixels (``what_reid_moved``: the
   random policy seldom pushes a puck, and a static puck is re-identified even by fixed blocks);
+- the same image metrics for initial-slot seeds 0-4 (``init_seeds``; the transform's default
+  is seed 0): a model with Gaussian initial slots groups differently per draw, one with learned
+  queries (``slot_init="learned"``) does not, and is evaluated once;
 - training throughput (images/s, one thread, from the training run and measured here) and the
   encoding latency per 64x64 frame of ``SlotEncoderTransform`` (batch 1, one thread).
 
@@ -76,6 +79,10 @@ def true_masks(seg: torch.Tensor, n_max: int) -> torch.Tensor:
     return torch.nn.functional.one_hot(seg.long(), n_max + 2).movedim(-1, -3).float()
 
 
+#: the numbers reported per initial-slot seed
+SEED_METRICS = ("fg_ari", "mbo", "video_fg_ari", "where_error_px", "what_reid")
+
+
 def where_and_what(masks: torch.Tensor, images: torch.Tensor, seg: torch.Tensor, n: torch.Tensor):
     """``where`` error (px) per visible puck and ``what`` re-identification over frame pairs.
 
@@ -128,6 +135,8 @@ def where_and_what(masks: torch.Tensor, images: torch.Tensor, seg: torch.Tensor,
     return {
         "where_error_px": float(np.mean(errors)),
         "where_error_px_median": float(np.median(errors)),
+        "where_error_px_p90": float(np.percentile(errors, 90)),
+        "where_within_2px": float(np.mean(np.asarray(errors) <= 2.0)),
         "where_error_px_hard_masks": float(np.mean(errors_hard)),
         "what_reid": float(np.mean(hits)),
         "what_reid_all": float(np.mean(all_hits)),
@@ -255,6 +264,15 @@ def main(argv=None) -> dict:
     # the transform's default: every frame encoded from the same initial slots (seed 0)
     image_masks, _ = slot_masks(model, images, seed=0)
     results["pixel_model"] = scores(image_masks, image_masks, images, seg, n)
+    # how much the numbers depend on the initial slots (a Gaussian draw, unless init="learned")
+    learned = getattr(model.slot_attention, "init", "gaussian") == "learned"
+    seeds = {}
+    for seed in range(1 if learned else 5):
+        masks_s = image_masks if seed == 0 else slot_masks(model, images, seed=seed)[0]
+        r = scores(masks_s, masks_s, images, seg, n)
+        seeds[str(seed)] = {key: r[key] for key in SEED_METRICS}
+    results["pixel_model"]["init_seeds"] = seeds
+    results["pixel_model"]["slot_init"] = "learned" if learned else "gaussian"
     # recurrent: the slots of frame t start from those of frame t - 1
     video_masks, _ = slot_masks(model, images, seed=0, recurrent=True)
     results["pixel_model_recurrent"] = scores(image_masks, video_masks, images, seg, n)

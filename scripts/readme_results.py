@@ -270,6 +270,21 @@ def object_discovery() -> list[str]:
         f"{sum(t['met'] for t in targets.values())} of {len(targets)}.",
         "",
     ]
+    seeds = pixel.get("init_seeds") or {}
+    if len(seeds) > 1:
+        ranges = []
+        for key, label, spec in metrics[:5]:
+            vals = [v[key] for v in seeds.values() if key in v]
+            if vals:
+                ranges.append(f"{label} {_fmt(min(vals), spec)}-{_fmt(max(vals), spec)}")
+        lines += [
+            f"The pixel model's initial slots are a Gaussian draw; over draws (seeds "
+            f"{', '.join(seeds)}; the table and the transform use seed 0): "
+            + ", ".join(ranges) + ".",
+            "",
+        ]
+    elif seeds:
+        lines += ["The pixel model's initial slots are learned queries: no draw to vary.", ""]
     other = _load("object_discovery_fetch_look.json")
     if other is not None:
         o, oc = other["results"]["pixel_model"], other["config"]

@@ -106,3 +106,36 @@ def test_bad_arguments_raise():
         sa(torch.randn(2, 20, 6), torch.randn(3, 4, 8))
     with pytest.raises(ValueError, match="num_slots must be a positive int"):
         sa(torch.randn(2, 20, 6), num_slots=0)
+
+
+def test_learned_queries_bo_qsa():
+    torch.manual_seed(0)
+    sa = SlotAttention(num_slots=3, dim=8, input_dim=6, init="learned")
+    inputs = torch.randn(4, 20, 6)
+    # no draw: every call and every batch element starts from the same queries
+    a, b = sa(inputs)[0], sa(inputs)[0]
+    assert torch.equal(a, b)
+    assert torch.equal(sa.sample_slots((2,))[0], sa.slots_init[0])
+    # training: the queries get gradients, straight through the last iteration only
+    sa.train()
+    sa(inputs)[0].square().sum().backward()
+    assert sa.slots_init.grad is not None and sa.slots_init.grad.abs().sum() > 0
+    assert sa.slots_mu.grad is None  # the Gaussian is not used
+    # the straight-through step does not change the forward value
+    sa.eval()
+    with torch.no_grad():
+        assert torch.allclose(sa(inputs)[0], a)
+    with pytest.raises(ValueError, match="3 learned initial slots"):
+        sa(inputs, num_slots=5)
+    with pytest.raises(ValueError, match="init must be 'gaussian' or 'learned'"):
+        SlotAttention(3, 8, init="zeros")
+
+
+def test_learned_queries_round_trip_through_a_checkpoint(tmp_path):
+    from torchrl_oc.modules import SlotSegmenter, load_slot_model, save_slot_model
+
+    model = SlotSegmenter.build(16, 3, slot_dim=8, hidden=8, slot_init="learned")
+    path = save_slot_model(tmp_path / "s.pt", model)
+    loaded, meta = load_slot_model(path)
+    assert meta["build_kwargs"]["slot_init"] == "learned"
+    assert torch.equal(loaded.slot_attention.slots_init, model.slot_attention.slots_init)

@@ -8,6 +8,8 @@ VideoSAUR (https://arxiv.org/abs/2306.04829).
 
 from __future__ import annotations
 
+from typing import Literal
+
 import torch
 from torch import nn
 
@@ -32,7 +34,12 @@ class SlotAttention(nn.Module):
 
     Initial slots are sampled from a learned diagonal Gaussian ``N(mu, sigma^2)`` shared by all
     slots, so the number of slots can change at inference (``num_slots=``); or they are passed in
-    (``slots=``), e.g. the previous frame's slots in a recurrent video model.
+    (``slots=``), e.g. the previous frame's slots in a recurrent video model. With
+    ``init="learned"`` they are K learned queries instead (BO-QSA: Jia, Liu & Huang, "Improving
+    Object-centric Learning with Query Optimization", ICLR 2023, https://arxiv.org/abs/2210.08990):
+    the same K every time, so the grouping does not depend on an initial draw; in training the
+    last iteration starts from ``slots.detach() + queries - queries.detach()`` (their
+    straight-through bi-level update), so the queries learn from that iteration only.
 
     Args:
         num_slots (int): default number of slots K when they are sampled.
@@ -45,6 +52,8 @@ class SlotAttention(nn.Module):
         mlp_hidden_dim (int, optional): hidden width of the residual MLP. Defaults to ``2 * dim``
             (128 for the paper's ``dim=64``).
         eps (float): added to the attention before the mean over inputs. Defaults to 1e-8.
+        init (str): ``"gaussian"`` (sampled initial slots, the paper's) or ``"learned"``
+            (``num_slots`` learned queries, BO-QSA). Defaults to ``"gaussian"``.
 
     Examples:
         >>> import torch
@@ -59,6 +68,9 @@ class SlotAttention(nn.Module):
         torch.Size([2, 3, 7, 16])
         >>> sa(inputs[:, 1:], slots=slots[:, :2])[0].shape  # recurrent use: pass the slots
         torch.Size([2, 2, 4, 16])
+        >>> bo = SlotAttention(num_slots=4, dim=16, input_dim=8, init="learned")
+        >>> bool(torch.equal(bo.sample_slots((2,))[0], bo.sample_slots((2,))[1]))  # no draw
+        True
     """
 
     def __init__(
@@ -70,8 +82,12 @@ class SlotAttention(nn.Module):
         num_iterations: int = 3,
         mlp_hidden_dim: int | None = None,
         eps: float = 1e-8,
+        init: Literal["gaussian", "learned"] = "gaussian",
     ) -> None:
         super().__init__()
+        if init not in ("gaussian", "learned"):
+            raise ValueError(f"init must be 'gaussian' or 'learned', got {init!r}.")
+        self.init = init
         self.num_slots = _positive_int("num_slots", num_slots)
         self.dim = _positive_int("dim", dim)
         self.input_dim = _positive_int("input_dim", dim if input_dim is None else input_dim)
@@ -88,6 +104,9 @@ class SlotAttention(nn.Module):
         self.slots_log_sigma = nn.Parameter(torch.empty(1, 1, dim))
         nn.init.xavier_uniform_(self.slots_mu)
         nn.init.xavier_uniform_(self.slots_log_sigma)
+        if init == "learned":
+            self.slots_init = nn.Parameter(torch.empty(1, self.num_slots, dim))
+            nn.init.xavier_uniform_(self.slots_init)
 
         self.norm_inputs = nn.LayerNorm(self.input_dim)
         self.norm_slots = nn.LayerNorm(dim)
@@ -107,6 +126,8 @@ class SlotAttention(nn.Module):
     ) -> torch.Tensor:
         """Draw initial slots ``[*batch_shape, K, dim]`` from the learned Gaussian.
 
+        With ``init="learned"`` it returns the learned queries (no draw; K is fixed).
+
         Args:
             batch_shape (tuple of int): leading batch shape. Defaults to ``()``.
             num_slots (int, optional): K. Defaults to the constructor's ``num_slots``.
@@ -119,6 +140,14 @@ class SlotAttention(nn.Module):
             torch.Tensor: ``[*batch_shape, K, dim]``, differentiable in ``mu`` and ``sigma``.
         """
         k = self.num_slots if num_slots is None else _positive_int("num_slots", num_slots)
+        if self.init == "learned":
+            if k != self.num_slots:
+                raise ValueError(
+                    f"num_slots={k}: this SlotAttention has {self.num_slots} learned initial "
+                    "slots (init='learned'), so their number is fixed; build it with "
+                    "init='gaussian' to change the number of slots at inference."
+                )
+            return self.slots_init.reshape(k, self.dim).expand(*batch_shape, k, self.dim)
         mu = self.slots_mu
         noise = torch.randn(
             (*batch_shape, k, self.dim), generator=generator, device=mu.device, dtype=mu.dtype
@@ -157,8 +186,11 @@ class SlotAttention(nn.Module):
                 "build SlotAttention with the matching input_dim."
             )
         batch = inputs.shape[:-2]
+        queries_init = None
         if slots is None:
             slots = self.sample_slots(batch, num_slots, generator=generator)
+            if self.init == "learned":
+                queries_init = slots
         else:
             if num_slots is not None:
                 raise ValueError(
@@ -184,7 +216,12 @@ class SlotAttention(nn.Module):
         values = self.to_v(inputs)  # [M, N, D]
         slots = slots.reshape(-1, k, self.dim)
         attention = None
-        for _ in range(self.num_iterations):
+        if queries_init is not None:
+            queries_init = queries_init.reshape(-1, k, self.dim)
+        for i in range(self.num_iterations):
+            if queries_init is not None and self.training and i == self.num_iterations - 1:
+                # BO-QSA: gradients of the last iteration reach the queries straight through
+                slots = slots.detach() + queries_init - queries_init.detach()
             previous = slots
             queries = self.to_q(self.norm_slots(slots))  # [M, K, D]
             logits = torch.einsum("mkd,mnd->mkn", queries, keys)

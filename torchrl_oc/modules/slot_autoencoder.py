@@ -98,6 +98,7 @@ class SlotAutoencoder(nn.Module):
         encoder_strides: Sequence[int] = (2, 1, 1, 1),
         broadcast_size: int | Sequence[int] | None = 8,
         num_iterations: int = 3,
+        slot_init: str = "gaussian",
         encoder_kernel_size: int = 5,
         decoder_kernel_size: int = 5,
         decoder_layers: int = 4,
@@ -116,6 +117,8 @@ class SlotAutoencoder(nn.Module):
             encoder_strides (sequence of 4 int): encoder strides. Defaults to ``(2, 1, 1, 1)``.
             broadcast_size (int or (int, int), optional): decoder broadcast grid. Defaults to 8.
             num_iterations (int): Slot Attention iterations. Defaults to 3.
+            slot_init (str): ``"gaussian"`` (sampled initial slots) or ``"learned"`` (learned
+                queries, BO-QSA); :class:`SlotAttention`'s ``init``. Defaults to ``"gaussian"``.
             encoder_kernel_size (int): encoder convolution kernel. Defaults to 5.
             decoder_kernel_size (int): decoder transposed-convolution kernel. Defaults to 5;
                 1 with ``broadcast_size=None`` gives a per-pixel MLP decoder (its final
@@ -135,7 +138,9 @@ class SlotAutoencoder(nn.Module):
             strides=encoder_strides,
             out_dim=slot_dim,
         )
-        slot_attention = SlotAttention(num_slots, slot_dim, num_iterations=num_iterations)
+        slot_attention = SlotAttention(
+            num_slots, slot_dim, num_iterations=num_iterations, init=slot_init
+        )
         decoder = SpatialBroadcastDecoder(
             slot_dim,
             image_size,
@@ -156,6 +161,7 @@ class SlotAutoencoder(nn.Module):
             "encoder_strides": encoder_strides,
             "broadcast_size": broadcast_size,
             "num_iterations": num_iterations,
+            "slot_init": slot_init,
             "encoder_kernel_size": encoder_kernel_size,
             "decoder_kernel_size": decoder_kernel_size,
             "decoder_layers": decoder_layers,

@@ -81,6 +81,7 @@ class SlotSegmenter(nn.Module):
         encoder_strides: Sequence[int] = (1, 1),
         encoder_kernel_size: int = 3,
         num_iterations: int = 3,
+        slot_init: str = "gaussian",
     ) -> SlotSegmenter:
         """A model with ``len(encoder_strides)`` encoder convolutions of ``hidden`` channels.
 
@@ -96,6 +97,8 @@ class SlotSegmenter(nn.Module):
                 bilinearly from the feature map when their product is > 1. Defaults to (1, 1).
             encoder_kernel_size (int): encoder kernel. Defaults to 3.
             num_iterations (int): Slot Attention iterations. Defaults to 3.
+            slot_init (str): ``"gaussian"`` (sampled initial slots) or ``"learned"`` (learned
+                queries, BO-QSA); :class:`SlotAttention`'s ``init``. Defaults to ``"gaussian"``.
         """
         encoder_strides = tuple(encoder_strides)
         encoder = CNNEncoder(
@@ -105,7 +108,9 @@ class SlotSegmenter(nn.Module):
             strides=encoder_strides,
             out_dim=slot_dim,
         )
-        slot_attention = SlotAttention(num_slots, slot_dim, num_iterations=num_iterations)
+        slot_attention = SlotAttention(
+            num_slots, slot_dim, num_iterations=num_iterations, init=slot_init
+        )
         model = cls(encoder, slot_attention, image_size)
         model.build_kwargs = {
             "image_size": model.image_size,
@@ -116,6 +121,7 @@ class SlotSegmenter(nn.Module):
             "encoder_strides": encoder_strides,
             "encoder_kernel_size": encoder_kernel_size,
             "num_iterations": num_iterations,
+            "slot_init": slot_init,
         }
         return model
 

@@ -71,6 +71,9 @@ class SlotTrainConfig:
     """decoder hidden layers."""
     num_iterations: int = 3
     """Slot Attention iterations."""
+    slot_init: str = "gaussian"
+    """initial slots: ``gaussian`` (sampled, Slot Attention) or ``learned`` (K learned queries,
+    BO-QSA: the grouping then does not depend on a draw)."""
     batch_size: int = 16
     """images per step."""
     lr: float = 1e-3
@@ -99,6 +102,8 @@ class SlotTrainConfig:
                     f"--model {self.model} is not implemented yet; use --model pixel."
                 )
             raise ValueError(f"unknown model {self.model!r}; choose pixel, dinosaur or video.")
+        if self.slot_init not in ("gaussian", "learned"):
+            raise ValueError(f"unknown slot_init {self.slot_init!r}; choose gaussian or learned.")
         if self.decoder not in ("pixel_mlp", "broadcast8", "mean_colour"):
             raise ValueError(
                 f"unknown decoder {self.decoder!r}; choose pixel_mlp, broadcast8 or mean_colour."
@@ -154,6 +159,7 @@ def build_slot_model(
             encoder_strides=tuple(cfg.encoder_strides),
             encoder_kernel_size=cfg.encoder_kernel_size,
             num_iterations=cfg.num_iterations,
+            slot_init=cfg.slot_init,
         )
     if cfg.decoder == "pixel_mlp":
         dec = {"broadcast_size": None, "decoder_kernel_size": 1}
@@ -167,6 +173,7 @@ def build_slot_model(
         encoder_strides=tuple(cfg.encoder_strides),
         encoder_kernel_size=cfg.encoder_kernel_size,
         num_iterations=cfg.num_iterations,
+        slot_init=cfg.slot_init,
         decoder_layers=cfg.decoder_layers,
         decoder_hidden=cfg.decoder_hidden,
         **dec,
