@@ -280,7 +280,8 @@ def object_discovery() -> list[str]:
         lines += [
             f"The pixel model's initial slots are a Gaussian draw; over draws (seeds "
             f"{', '.join(seeds)}; the table and the transform use seed 0): "
-            + ", ".join(ranges) + ".",
+            + ", ".join(ranges)
+            + ".",
             "",
         ]
     elif seeds:
