@@ -36,6 +36,14 @@ def test_cli_overlays_variants_and_seeds(tmp_path):
     assert plot_runs(dirs, tmp_path / "again.png") == {"all": 1, "her": 2}
 
 
+def test_configurations_of_one_variant_are_not_averaged(tmp_path):
+    # <label>/seed<k>: two configurations of variant "all" stay two curves
+    a = _run(tmp_path, "all", 0, [0.1, 0.2])
+    b = _run(tmp_path, "all-release-config", 0, [0.3, 0.4])
+    (b / "config.json").write_text(json.dumps({"variant": "all"}))
+    assert plot_runs([a, b], tmp_path / "c.png") == {"all": 1, "all-release-config": 1}
+
+
 def test_missing_run_and_column(tmp_path):
     with pytest.raises(FileNotFoundError, match="is .* a run directory"):
         plot_runs([tmp_path / "nope"], tmp_path / "x.png")

@@ -29,10 +29,14 @@ __all__ = ["main", "plot_runs"]
 
 
 def _label(run_dir: Path) -> str:
+    """``<label>/seed<k>/`` runs are grouped by ``<label>`` (the seeds of one configuration);
+    other runs by their config's ``variant``, else by their folder name."""
     config = run_dir / "config.json"
-    if config.exists():
-        return str(json.loads(config.read_text()).get("variant", run_dir.name))
-    return run_dir.name
+    if not config.exists():
+        return run_dir.name
+    if run_dir.name.startswith("seed"):
+        return run_dir.parent.name
+    return str(json.loads(config.read_text()).get("variant", run_dir.name))
 
 
 def plot_runs(
