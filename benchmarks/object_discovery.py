@@ -16,7 +16,10 @@ grid of masks), the committed pixel slot model and the ground-truth masks (a ref
   colour) at t + k to the puck's slot at t is the puck's slot at t + k (``what_reid``), and the
   share of pairs where that holds for every puck (``what_reid_all``), and ``what_reid`` over
   the (pair, puck) only where the puck moved more than 3 pixels (``what_reid_moved``: the
-  random policy seldom pushes a puck, and a static puck is re-identified even by fixed blocks);
+  random policy seldom pushes a puck, and a static puck is re-identified even by fixed blocks),
+  and ``what_reid`` with the nearest slot taken among the slots the transform reports
+  ``present`` only (``what_reid_present``: SMORL's matching reward never matches an absent
+  slot; the target is checked on this one);
 - the same image metrics for initial-slot seeds 0-4 (``init_seeds``; the transform's default
   is seed 0): a model with Gaussian initial slots groups differently per draw, one with learned
   queries (``slot_init="learned"``) does not, and is evaluated once;
@@ -56,7 +59,7 @@ TARGETS = {
     "fg_ari": (">=", 0.90),
     "mbo": (">=", 0.70),
     "video_fg_ari": (">=", 0.85),
-    "what_reid": (">=", 0.95),
+    "what_reid_present": (">=", 0.95),
     "where_error_px": ("<=", 2.0),
     "latency_ms": ("<=", 5.0),
 }
@@ -79,8 +82,10 @@ def true_masks(seg: torch.Tensor, n_max: int) -> torch.Tensor:
     return torch.nn.functional.one_hot(seg.long(), n_max + 2).movedim(-1, -3).float()
 
 
+#: ``SlotEncoderTransform``'s default: a slot is present when its mask covers >= 0.2 % of the image
+PRESENT_THRESHOLD = 0.002
 #: the numbers reported per initial-slot seed
-SEED_METRICS = ("fg_ari", "mbo", "video_fg_ari", "where_error_px", "what_reid")
+SEED_METRICS = ("fg_ari", "mbo", "video_fg_ari", "where_error_px", "what_reid_present")
 
 
 def where_and_what(masks: torch.Tensor, images: torch.Tensor, seg: torch.Tensor, n: torch.Tensor):
@@ -96,7 +101,8 @@ def where_and_what(masks: torch.Tensor, images: torch.Tensor, seg: torch.Tensor,
     where_hard = slot_where(hard.float())[..., :2]
     ys = (torch.arange(h) + 0.5) / h * 2 - 1
     xs = (torch.arange(w) + 0.5) / w * 2 - 1
-    errors, errors_hard, hits, all_hits, moved_hits = [], [], [], [], []
+    errors, errors_hard, hits, all_hits, moved_hits, present_hits = [], [], [], [], [], []
+    present = masks.mean((-2, -1)) >= PRESENT_THRESHOLD  # [E, T, K]
     for i in range(e):
         matched = torch.full((t, int(n[i])), -1)
         centre = torch.zeros(t, int(n[i]), 2)
@@ -124,8 +130,13 @@ def where_and_what(masks: torch.Tensor, images: torch.Tensor, seg: torch.Tensor,
                     a, b = int(matched[s, p]), int(matched[u, p])
                     if a < 0 or b < 0:
                         continue
-                    nearest = int((what[i, u] - what[i, s, a]).norm(dim=-1).argmin())
+                    dist = (what[i, u] - what[i, s, a]).norm(dim=-1)
+                    nearest = int(dist.argmin())
                     ok.append(nearest == b)
+                    # among the slots the transform reports present (what SMORL matches)
+                    present_hits.append(
+                        int(dist.masked_fill(~present[i, u], math.inf).argmin()) == b
+                    )
                     shift = (centre[u, p] - centre[s, p]) * torch.tensor([w / 2, h / 2])
                     if float(shift.norm()) > 3.0:  # the puck moved by more than 3 pixels
                         moved_hits.append(nearest == b)
@@ -139,6 +150,7 @@ def where_and_what(masks: torch.Tensor, images: torch.Tensor, seg: torch.Tensor,
         "where_within_2px": float(np.mean(np.asarray(errors) <= 2.0)),
         "where_error_px_hard_masks": float(np.mean(errors_hard)),
         "what_reid": float(np.mean(hits)),
+        "what_reid_present": float(np.mean(present_hits)),
         "what_reid_all": float(np.mean(all_hits)),
         "what_reid_moved": float(np.mean(moved_hits)) if moved_hits else float("nan"),
         "what_reid_moved_pairs": len(moved_hits),

@@ -10,16 +10,19 @@ At the end it writes ``slots.pt`` (:func:`torchrl_oc.modules.save_slot_model`, c
 evaluation numbers in its metadata; what ``SlotEncoderTransform.from_checkpoint`` reads) and
 ``slots.png`` (frames, reconstructions, per-slot masks).
 
-The default model is the committed recipe (``benchmarks/results/slots/command.txt``):
+The default model is the committed recipe (``benchmarks/results/slots/command.txt``, which
+also passes ``--robot-rgba 0.08 0.08 0.08 1``: the robot drawn in one colour):
 ``--decoder mean_colour``, a :class:`~torchrl_oc.modules.SlotSegmenter` (Slot Attention masks
-painted with each slot's mean colour, no learned decoder; minutes to train on one CPU thread).
+painted with each slot's mean colour, no learned decoder; 10 minutes to train on one CPU thread)
+with 10 learned initial slots (``--slot-init learned``, BO-QSA).
 ``--decoder pixel_mlp`` / ``broadcast8`` train the :class:`~torchrl_oc.modules.SlotAutoencoder`
 with a learned decoder instead (``pixel_mlp`` on ``--sample-pixels`` sampled pixels per image).
 
 Usage::
 
-    python examples/pretrain_slots.py --logdir runs/slots/pixel --steps 6000
-    python examples/pretrain_slots.py --logdir runs/slots/pixel --steps 6000 --resume
+    python examples/pretrain_slots.py --logdir runs/slots/pixel --robot-rgba 0.08 0.08 0.08 1
+    python examples/pretrain_slots.py --logdir runs/slots/pixel --robot-rgba 0.08 0.08 0.08 1 \
+        --resume
 
 Only ``--model pixel`` is implemented; ``dinosaur`` and ``video`` raise ``NotImplementedError``.
 """
@@ -73,8 +76,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--logdir", type=Path, required=True)
     p.add_argument("--model", choices=("pixel", "dinosaur", "video"), default="pixel")
-    p.add_argument("--steps", type=int, default=6000, help="training steps")
-    p.add_argument("--eval-every", type=int, default=500)
+    p.add_argument("--steps", type=int, default=3000, help="training steps")
+    p.add_argument("--eval-every", type=int, default=250)
     p.add_argument("--resume", action="store_true", help="continue from logdir/checkpoint.pt")
     p.add_argument(
         "--stop-at",

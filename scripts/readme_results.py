@@ -238,7 +238,8 @@ def object_discovery() -> list[str]:
         ("video_fg_ari", "video FG-ARI", ".3f"),
         ("video_mbo", "video mBO", ".3f"),
         ("where_error_px", "`where` error (px)", ".1f"),
-        ("what_reid", "`what` re-identification", ".3f"),
+        ("what_reid_present", "`what` re-identification (present slots)", ".3f"),
+        ("what_reid", "`what` re-identification (all slots)", ".3f"),
         ("what_reid_moved", "`what` re-id, pucks moved > 3 px", ".3f"),
     )
     targets = data.get("targets", {})
@@ -266,14 +267,15 @@ def object_discovery() -> list[str]:
         f"Encoding latency {_fmt(pixel.get('latency_ms'), '.1f')} ms per 64x64 frame "
         f"(`SlotEncoderTransform`, batch 1; target {latency['target'] if latency else '-'}); "
         f"training {_fmt(pixel.get('train_images_per_s_run'), '.1f')} images/s. "
-        "_pixel model recurrent_ carries the slots from frame to frame. Targets met: "
+        "_pixel model recurrent_ carries the slots from frame to frame (the model was not "
+        "trained that way). Targets met: "
         f"{sum(t['met'] for t in targets.values())} of {len(targets)}.",
         "",
     ]
     seeds = pixel.get("init_seeds") or {}
     if len(seeds) > 1:
         ranges = []
-        for key, label, spec in metrics[:5]:
+        for key, label, spec in metrics:
             vals = [v[key] for v in seeds.values() if key in v]
             if vals:
                 ranges.append(f"{label} {_fmt(min(vals), spec)}-{_fmt(max(vals), spec)}")
@@ -290,14 +292,14 @@ def object_discovery() -> list[str]:
     if other is not None:
         o, oc = other["results"]["pixel_model"], other["config"]
         lines += [
-            f"The same model on Fetch's own robot colours ({_robot_look(other['held_out'])[2:]}; "
-            f"`{other['checkpoint']}`, {oc['num_slots']} slots, encoder strides "
-            f"{tuple(oc['encoder_strides'])}, {other['steps']} steps; "
-            "`benchmarks/results/object_discovery_fetch_look.json`): image FG-ARI "
-            f"{_fmt(o['fg_ari'], '.3f')}, mBO {_fmt(o['mbo'], '.3f')}, video FG-ARI "
-            f"{_fmt(o['video_fg_ari'], '.3f')}, `where` error {_fmt(o['where_error_px'], '.1f')} "
-            f"px, `what` re-identification {_fmt(o['what_reid'], '.3f')}, latency "
-            f"{_fmt(o.get('latency_ms'), '.1f')} ms: the multi-coloured arm takes several slots.",
+            f"On Fetch's own robot colours, the earlier encoder (`{other['checkpoint']}`, "
+            f"{oc['num_slots']} slots initialised {oc.get('slot_init', 'gaussian')}, "
+            f"{other['steps']} steps; `benchmarks/results/object_discovery_fetch_look.json`) "
+            f"reaches image FG-ARI {_fmt(o['fg_ari'], '.3f')}, mBO {_fmt(o['mbo'], '.3f')}, "
+            f"video FG-ARI {_fmt(o['video_fg_ari'], '.3f')}, `where` error "
+            f"{_fmt(o['where_error_px'], '.1f')} px, `what` re-identification (present slots) "
+            f"{_fmt(o.get('what_reid_present'), '.3f')}: the multi-coloured arm takes several "
+            "slots.",
             "",
         ]
     return lines

@@ -50,8 +50,9 @@ class SlotTrainConfig:
 
     model: Literal["pixel", "dinosaur", "video"] = "pixel"
     """which model: only ``"pixel"`` (Slot Attention autoencoder) is implemented."""
-    num_slots: int = 8
-    """slots; 4 pucks + arm + background need 6 at least, the multi-coloured arm takes more."""
+    num_slots: int = 10
+    """slots; 4 pucks + arm + table + its grey borders need 7 at least (with 8, two pucks of a
+    4-puck scene often share one); Fetch's multi-coloured arm takes more."""
     slot_dim: int = 32
     """slot and token size."""
     hidden: int = 16
@@ -71,7 +72,7 @@ class SlotTrainConfig:
     """decoder hidden layers."""
     num_iterations: int = 3
     """Slot Attention iterations."""
-    slot_init: str = "gaussian"
+    slot_init: str = "learned"
     """initial slots: ``gaussian`` (sampled, Slot Attention) or ``learned`` (K learned queries,
     BO-QSA: the grouping then does not depend on a draw)."""
     batch_size: int = 16
