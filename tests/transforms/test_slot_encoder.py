@@ -474,3 +474,41 @@ class TestBadInput:
             SlotEncoderTransform(model)
         with pytest.raises(ValueError, match="same length"):
             SlotEncoderTransform(_model(), in_keys=["pixels", "goal_pixels"])
+
+
+def test_committed_encoder_finds_the_pucks_on_real_frames():
+    """The committed checkpoint (benchmarks/results/slots/slots.pt) on fresh rendered frames."""
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "results" / "slots" / "slots.pt"
+    transform = SlotEncoderTransform.from_checkpoint(path)
+    meta = transform.checkpoint_metadata
+    env = make_env(
+        "MultiObjectRearrange",
+        n_objects=3,
+        from_pixels=True,
+        segmentation=True,
+        goal_pixels=False,
+        image_size=tuple(transform.image_size),
+        camera_zoom=meta["camera_zoom"],
+        robot_rgba=meta["robot_rgba"],
+    )
+    env.set_seed(7)
+    td = env.rollout(3)
+    slots = transform.encode(td["pixels"])  # [T, K]
+    h, w = transform.image_size
+    for t in range(td.shape[0]):
+        seg = td["segmentation"][t]
+        for puck in (1, 2, 3):
+            ys, xs = torch.nonzero(seg == puck, as_tuple=True)
+            if ys.numel() < 20:  # mostly under the arm
+                continue
+            centre = torch.stack(((xs + 0.5) / w * 2 - 1, (ys + 0.5) / h * 2 - 1)).mean(1)
+            where = slots["where"][t, :, :2]
+            present = slots["present"][t]
+            dist = ((where - centre).norm(dim=-1) * w / 2).masked_fill(~present, float("inf"))
+            assert dist.min() < 2.0, f"frame {t}, puck {puck}: nearest slot {dist.min():.1f} px"
+            # that slot's `what` is the puck's colour
+            colour = td["pixels"][t][seg == puck].float().mean(0) / 255
+            assert (slots["what"][t, dist.argmin()] - colour).abs().max() < 0.1
+    env.close()
