@@ -96,6 +96,19 @@ COLUMNS = (
 RESUMABLE = {"steps", "resume", "checkpoint_every", "num_workers", "progress"}
 
 
+#: what the replay buffer does not keep: the images and the slot masks the slot encoder wrote
+#: (visual SMORL learns from the slots' what / where / present; 10 masks of 64x64 floats per
+#: transition would take 32 GB at the default buffer size)
+NOT_STORED = (
+    "pixels",
+    "goal_pixels",
+    ("slots", "mask"),
+    ("next", "pixels"),
+    ("next", "goal_pixels"),
+    ("next", "slots", "mask"),
+)
+
+
 @dataclasses.dataclass
 class Config:
     """SMORL / flat SAC settings; the defaults are sized for 2 CPU cores (REFERENCE.md §2)."""
@@ -574,7 +587,7 @@ def main(argv: list[str] | None = None) -> dict:
     t_collect = time.perf_counter()
     for batch in collector:
         frames = batch.numel()
-        agent.rb.extend(batch)
+        agent.rb.extend(batch.exclude(*NOT_STORED))
         run["collect_s"] += time.perf_counter() - t_collect
         run["env_steps"] += frames
         run["episodes"] += int(batch["next", "done"].sum())

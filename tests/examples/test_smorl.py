@@ -151,3 +151,7 @@ def test_smoke_run_with_a_slot_encoder(tmp_path):
     )  # fmt: skip
     assert summary["env_steps"] == 40
     assert [r["env_steps"] for r in ProgressLog.read(logdir / "progress.csv")] == [40]
+    # the replay buffer keeps the slots, not the images and masks (32 GB at the default size)
+    stored = {p.name for p in (logdir / "checkpoint" / "replay_buffer").rglob("*")}
+    assert "where" in stored or "where.memmap" in stored
+    assert not {"pixels", "pixels.memmap", "mask", "mask.memmap"} & stored
