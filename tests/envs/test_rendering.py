@@ -84,3 +84,27 @@ def test_exit_registry_does_not_keep_renderers_alive():
     close_at_exit(kept)
     _close_open_renderers()
     assert kept.closed and kept not in _OPEN_RENDERERS
+
+
+def test_dropping_a_renderer_leaves_the_others_drawing():
+    """mjr_freeContext deletes GL objects by id in the current context: a renderer dropped while
+    another's context is current used to delete that one's framebuffer (black frames after)."""
+    import numpy as np
+
+    from torchrl_oc.envs._rearrange_scene import RearrangeSim, SceneRenderer
+
+    sim = RearrangeSim(1)
+    sim.reset(np.array([[1.3, 0.75]]))
+    keep = SceneRenderer(sim.model, 64, 64, geom_labels=sim.geom_labels)
+    before, labels = keep.render(sim.data, segmentation=True)
+    for _ in range(3):
+        dropped = SceneRenderer(sim.model, 64, 64, geom_labels=sim.geom_labels)
+        dropped.render(sim.data)
+        keep.render(sim.data)  # its context is current when the other one goes
+        del dropped
+        gc.collect()
+    after, _ = keep.render(sim.data, segmentation=True)
+    puck = labels == 1
+    assert before[puck].mean(0)[0] > 150  # the red puck
+    np.testing.assert_array_equal(after, before)
+    keep.close()

@@ -586,10 +586,25 @@ class SceneRenderer:
         return image, labels
 
     def close(self) -> None:
-        """Free the GL resources (idempotent)."""
+        """Free the GL resources (idempotent).
+
+        ``mjr_freeContext`` deletes its framebuffers and textures by id in whatever GL context
+        is current: freed while another renderer's context is current, it would delete that
+        renderer's objects (same ids) and leave it rendering black frames. So this makes its
+        own context current first.
+        """
         if self._con is not None:
+            if self._gl is not None:
+                self._gl.make_current()
             self._con.free()
             self._con = None
         if self._gl is not None:
             self._gl.free()
             self._gl = None
+
+    def __del__(self) -> None:
+        # a renderer dropped without close() is freed here, in its own context (see close)
+        try:
+            self.close()
+        except Exception:  # at interpreter exit the GL modules may be gone already
+            pass
