@@ -38,6 +38,7 @@ the FG-ARI learning curve, from the ``progress.csv`` next to the checkpoint).
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import math
 import platform
@@ -82,8 +83,8 @@ def true_masks(seg: torch.Tensor, n_max: int) -> torch.Tensor:
     return torch.nn.functional.one_hot(seg.long(), n_max + 2).movedim(-1, -3).float()
 
 
-#: ``SlotEncoderTransform``'s default: a slot is present when its mask covers >= 0.2 % of the image
-PRESENT_THRESHOLD = 0.002
+#: a slot is present when its mask covers this share of the image (the transform's default)
+PRESENT_THRESHOLD = inspect.signature(SlotEncoderTransform).parameters["present_threshold"].default
 #: the numbers reported per initial-slot seed
 SEED_METRICS = ("fg_ari", "mbo", "video_fg_ari", "where_error_px", "what_reid_present")
 
