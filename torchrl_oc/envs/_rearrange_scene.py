@@ -27,6 +27,7 @@ Examples:
 
 from __future__ import annotations
 
+import gc
 import os
 from collections.abc import Sequence
 from typing import Literal
@@ -524,6 +525,10 @@ class SceneRenderer:
                 f"{model.vis.global_.offheight}x{model.vis.global_.offwidth}; build the model "
                 "with a larger offscreen_size."
             )
+        # Renderers that are garbage but not yet collected (gymnasium's, in reference cycles)
+        # free their MjrContext by id in whatever GL context is current: collected while this
+        # one is current, they would delete its framebuffer (black frames). Collect them first.
+        gc.collect()
         self._gl = gl_context_class()(self.width, self.height)
         self._gl.make_current()
         self._con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
