@@ -20,7 +20,8 @@ Learning with Object-centric Representations", ICLR 2021, https://arxiv.org/abs/
 model (``SlotEncoderTransform.from_checkpoint``).
 
 The loop, per iteration: collect one episode per env, store it, take ``--utd`` SAC updates per
-collected env step (after ``--warmup-steps`` random steps), each followed by a soft target
+collected env step (after ``--warmup-steps`` steps of uniform actions, or of the untrained policy
+with ``--warmup-policy policy``), each followed by a soft target
 update; every ``--eval-every`` env steps evaluate: ``attention`` by composition
 (``SubgoalComposer``: the goal's sub-goals one at a time, H steps each, skipping solved ones),
 ``flat`` with the full goal, both for ``(2 (N + 1) - 1) H`` steps; write ``progress.csv``
@@ -42,7 +43,7 @@ import time
 from pathlib import Path
 
 import torch
-from tensordict.nn import NormalParamExtractor, TensorDictModule
+from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.data import LazyTensorStorage
@@ -58,6 +59,7 @@ from torchrl_oc.modules import (
     RunningNormalizer,
     SlotGoalCritic,
     make_slot_goal_sac_actor,
+    normal_param_extractor,
 )
 from torchrl_oc.smorl import (
     GoalSpaceDensity,
@@ -80,6 +82,7 @@ from torchrl_oc.utils.run_dir import (
 REPRESENTATIONS = ("gt", "slots")
 POLICIES = ("attention", "flat")
 MODES = ("rearrange", "push")
+WARMUP_POLICIES = ("policy", "random")
 COLUMNS = (
     "env_steps",
     "avg_final_distance",
@@ -142,7 +145,10 @@ class Config:
     eval_episodes: int = 10
     """test episodes per evaluation"""
     warmup_steps: int = 2000
-    """random-action env steps before the first update"""
+    """env steps before the first update"""
+    warmup_policy: str = "random"
+    """who acts in the warm-up: random (uniform actions) or policy (the untrained policy, as the
+    SMORL release; here it moves a puck in fewer episodes, benchmarks/smorl_exploration.py)"""
     pretrain_steps: int = 2000
     """random-action env steps whose slots fit the goal density and the input normalisation"""
     utd: float = 0.5
@@ -153,6 +159,14 @@ class Config:
     """replay capacity in transitions"""
     lr: float = 1e-3
     """actor, critic and entropy learning rate"""
+    init_scale: float = 1.0
+    """the policy's initial TanhNormal scale (the SMORL release: 0.2; here an untrained policy at
+    0.2 drives the arm to the table's edge and moves a puck in few episodes,
+    benchmarks/smorl_exploration.py)"""
+    action_scale: float = 0.1
+    """metres of gripper motion per unit action (MultiObjectRearrange's own default is Fetch's
+    0.05; the SMORL release's Sawyer moves 0.1; at 0.05 random actions move a puck in half as
+    many episodes, benchmarks/smorl_exploration.py)"""
     gamma: float = 0.95
     """discount"""
     tau: float = 0.05
@@ -196,7 +210,12 @@ class Config:
 
 
 def check_config(cfg: Config, parser) -> None:
-    for name, valid in (("representation", REPRESENTATIONS), ("policy", POLICIES), ("mode", MODES)):
+    for name, valid in (
+        ("representation", REPRESENTATIONS),
+        ("policy", POLICIES),
+        ("mode", MODES),
+        ("warmup_policy", WARMUP_POLICIES),
+    ):
         if getattr(cfg, name) not in valid:
             parser.error(
                 f"unknown --{name} {getattr(cfg, name)!r}; choose one of {', '.join(valid)}"
@@ -237,8 +256,9 @@ def check_config(cfg: Config, parser) -> None:
             parser.error(f"--{name.replace('_', '-')} must be >= 0, got {getattr(cfg, name)}")
     if cfg.pretrain_steps < 2:
         parser.error("--pretrain-steps must be >= 2 (the goal density needs data)")
-    if not cfg.utd > 0:
-        parser.error(f"--utd must be > 0, got {cfg.utd}")
+    for name in ("utd", "init_scale", "action_scale"):
+        if not getattr(cfg, name) > 0:
+            parser.error(f"--{name.replace('_', '-')} must be > 0, got {getattr(cfg, name)}")
     shares = (cfg.relabel_original, cfg.relabel_imagined, cfg.relabel_future)
     if min(shares) < 0 or abs(sum(shares) - 1) > 1e-6:
         parser.error(
@@ -270,6 +290,7 @@ def make_flat_env(cfg: Config, n_objects: int, max_episode_steps: int):
         n_objects=n_objects,
         mode=cfg.mode,
         action_mode="xy",
+        action_scale=cfg.action_scale,
         max_episode_steps=max_episode_steps,
     )
     return TransformedEnv(
@@ -299,9 +320,9 @@ def random_rollout(env, steps: int, seed: int):
 class FlatGaussianHead(nn.Module):
     """``GoalConditionedMLP`` -> ``(loc, scale)`` for a ``TanhNormal`` policy."""
 
-    def __init__(self, mlp: GoalConditionedMLP) -> None:
+    def __init__(self, mlp: GoalConditionedMLP, init_scale: float = 1.0) -> None:
         super().__init__()
-        self.mlp, self.extract = mlp, NormalParamExtractor()
+        self.mlp, self.extract = mlp, normal_param_extractor(init_scale)
 
     def forward(self, observation, goal):
         return self.extract(self.mlp(observation, goal))
@@ -337,7 +358,7 @@ class Agent:
             )
             slot_dim = what_dim + where_dim
             self.actor = make_slot_goal_sac_actor(
-                slot_dim, action_spec, depth=cfg.policy_depth, **kwargs
+                slot_dim, action_spec, depth=cfg.policy_depth, init_scale=cfg.init_scale, **kwargs
             )
             qvalue = SlotGoalCritic(slot_dim, act_dim, depth=cfg.q_depth, **kwargs)
             relabeler = SMORLRelabeler(
@@ -360,7 +381,9 @@ class Agent:
             obs_norm.update(data["observation"])  # fitted once, then fixed
             goal_norm.update(torch.cat([data["desired_goal"], data["next", "achieved_goal"]]))
             mlp = dict(num_cells=cfg.flat_num_cells, depth=3)
-            head = FlatGaussianHead(GoalConditionedMLP(obs_norm, goal_norm, 2 * act_dim, **mlp))
+            head = FlatGaussianHead(
+                GoalConditionedMLP(obs_norm, goal_norm, 2 * act_dim, **mlp), cfg.init_scale
+            )
             self.actor = ProbabilisticActor(
                 TensorDictModule(
                     head, in_keys=["observation", "desired_goal"], out_keys=["loc", "scale"]
@@ -396,7 +419,7 @@ class Agent:
         )
         self.loss.make_value_estimator(gamma=cfg.gamma)
         self.target_updater = SoftUpdate(self.loss, tau=cfg.tau)
-        self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=cfg.lr)
+        self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=cfg.lr, fused=True)
         # goals of the training envs: seeded in the main process (workers use their global RNG)
         self.goal_generator = torch.Generator() if cfg.num_workers == 1 else None
 
@@ -442,6 +465,7 @@ def pretrain_data(cfg: Config) -> dict:
             representation=cfg.representation,
             encoder=cfg.encoder or None,
             max_episode_steps=horizon(cfg),
+            action_scale=cfg.action_scale,
         )
         td = random_rollout(env, cfg.pretrain_steps, seed)
         out = {"slots": td["next", "slots"].select("what", "where", "present")}
@@ -465,6 +489,7 @@ def train_env_factory(cfg: Config, agent: Agent):
         representation=cfg.representation,
         encoder=cfg.encoder or None,
         max_episode_steps=horizon(cfg),
+        action_scale=cfg.action_scale,
         density=agent.density,
         reward=MatchingReward(
             alpha=cfg.alpha, r_no_goal=cfg.r_no_goal, slots_key="slots", goal_key="goal"
@@ -480,7 +505,9 @@ def make_collector(cfg: Config, agent: Agent, env_steps_done: int):
     kwargs = dict(
         frames_per_batch=per_batch,
         total_frames=math.ceil(remaining / per_batch) * per_batch,
-        init_random_frames=max(0, cfg.warmup_steps - env_steps_done),
+        init_random_frames=max(0, cfg.warmup_steps - env_steps_done)
+        if cfg.warmup_policy == "random"
+        else 0,
         reset_at_each_iter=True,
         auto_register_policy_transforms=False,
     )
@@ -507,6 +534,7 @@ class Evaluator:
                 representation=cfg.representation,
                 encoder=cfg.encoder or None,
                 max_episode_steps=self.max_steps,
+                action_scale=cfg.action_scale,
             )
             slots = self.env.transform[0]
             if cfg.representation == "gt":

@@ -104,6 +104,9 @@ def test_bad_input_is_refused_before_anything_is_written(tmp_path):
         ["--representation", "slots"],  # no --encoder
         ["--relabel-original", "0.5"],  # shares no longer sum to 1
         ["--utd", "0"],
+        ["--init-scale", "0"],
+        ["--action-scale", "-0.1"],
+        ["--warmup-policy", "scripted"],
     ):
         with pytest.raises(SystemExit):
             example.parse_config(argv)

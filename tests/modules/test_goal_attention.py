@@ -13,6 +13,7 @@ from torchrl_oc.modules import (
     SlotGoalActor,
     SlotGoalCritic,
     make_slot_goal_sac_actor,
+    normal_param_extractor,
 )
 
 
@@ -197,3 +198,29 @@ def test_custom_keys():
     )
     assert critic(td)["q"].shape == (3, 1)
     assert critic.in_keys == [("obj", "feat"), ("obj", "mask"), "g", "act"]
+
+
+@pytest.mark.parametrize("init_scale", [0.2, 1.0])
+def test_sac_actor_starts_at_its_init_scale(init_scale):
+    # a zero network output gives exactly init_scale; a fresh network is close to it
+    loc, scale = normal_param_extractor(init_scale)(torch.zeros(5, 4))
+    torch.testing.assert_close(scale, torch.full((5, 2), init_scale))
+    actor = make_slot_goal_sac_actor(7, Bounded(-1.0, 1.0, shape=(2,)), init_scale=init_scale)
+    td = TensorDict(
+        {
+            "slots": TensorDict(
+                {
+                    "what": torch.randn(64, 4, 5),
+                    "where": torch.randn(64, 4, 2),
+                    "present": torch.ones(64, 4, dtype=torch.bool),
+                },
+                [64, 4],
+            ),
+            "goal": {"what": torch.randn(64, 5), "where": torch.randn(64, 2)},
+        },
+        [64],
+    )
+    median = float(actor(td)["scale"].median())
+    assert init_scale / 2 < median < init_scale * 2
+    with pytest.raises(ValueError, match="init_scale must be a finite number > 0"):
+        normal_param_extractor(0.0)

@@ -8,6 +8,7 @@ from torchrl_oc.modules.goal_attention import (
     SlotGoalCritic,
     SlotGoalNetwork,
     make_slot_goal_sac_actor,
+    normal_param_extractor,
 )
 from torchrl_oc.modules.goal_networks import GoalConditionedMLP, RunningNormalizer
 from torchrl_oc.modules.mae import MaskedAutoencoder, MaskedAutoencoderOutput
@@ -58,6 +59,7 @@ __all__ = [
     "load_slot_model",
     "load_vit_weights",
     "make_slot_goal_sac_actor",
+    "normal_param_extractor",
     "register_slot_model",
     "save_slot_model",
 ]

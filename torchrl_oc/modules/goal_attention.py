@@ -34,6 +34,7 @@ __all__ = [
     "SlotGoalCritic",
     "SlotGoalNetwork",
     "make_slot_goal_sac_actor",
+    "normal_param_extractor",
 ]
 
 DEFAULT_SLOT_KEYS: tuple[NestedKey, ...] = (("slots", "what"), ("slots", "where"))
@@ -444,11 +445,29 @@ class SlotGoalCritic(SlotGoalNetwork):
         )
 
 
+def normal_param_extractor(init_scale: float = 1.0) -> NormalParamExtractor:
+    """``NormalParamExtractor`` whose softplus scale is ``init_scale`` for a zero input.
+
+    Args:
+        init_scale (float): > 0.
+
+    Examples:
+        >>> import torch
+        >>> loc, scale = normal_param_extractor(0.2)(torch.zeros(3, 4))
+        >>> scale[0]
+        tensor([0.2000, 0.2000])
+    """
+    if not (isinstance(init_scale, (int, float)) and math.isfinite(init_scale) and init_scale > 0):
+        raise ValueError(f"init_scale must be a finite number > 0, got {init_scale!r}.")
+    return NormalParamExtractor(scale_mapping=f"biased_softplus_{float(init_scale)}")
+
+
 def make_slot_goal_sac_actor(
     slot_dim: int,
     action_spec,
     *,
     action_key: NestedKey = "action",
+    init_scale: float = 1.0,
     **kwargs,
 ) -> ProbabilisticActor:
     """SAC policy: :class:`SlotGoalNetwork` -> ``(loc, scale)`` -> ``TanhNormal`` in the box.
@@ -465,6 +484,11 @@ def make_slot_goal_sac_actor(
 
     Keyword Args:
         action_key (NestedKey): defaults to ``"action"``.
+        init_scale (float): the ``TanhNormal``'s scale (before the tanh) for a zero network
+            output: ``NormalParamExtractor``'s softplus is biased to give it. The SMORL release
+            starts at 0.2, so that an untrained policy moves in persistent directions (its
+            actions vary smoothly with the state) instead of a near-uniform random walk.
+            Defaults to 1.0.
         **kwargs: :class:`SlotGoalNetwork` options (keys, attention sizes, MLP, normalisation).
 
     Returns:
@@ -488,7 +512,7 @@ def make_slot_goal_sac_actor(
         slot_dim,
         2 * action_dim,
         out_keys=["loc", "scale"],
-        output_transform=NormalParamExtractor(),
+        output_transform=normal_param_extractor(init_scale),
         **kwargs,
     )
     return ProbabilisticActor(
