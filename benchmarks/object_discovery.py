@@ -1,10 +1,14 @@
-"""Object discovery on held-out MultiObjectRearrange episodes: block baseline vs the pixel model.
+"""Object discovery on held-out MultiObjectRearrange episodes: block baseline vs a slot model.
 
 Thesis ch. 6-7 (Slot Attention, Locatello et al. 2020, https://arxiv.org/abs/2006.15055) and the
 SMORL encoder's needs (Zadaianchuk et al. 2021, https://arxiv.org/abs/2011.14381). On fresh
 random-policy episodes with 2, 3 and 4 pucks (seed 2: neither the training nor the evaluation
 episodes of ``examples/pretrain_slots.py``) it reports, for a block-pattern baseline (a fixed
-grid of masks), the committed pixel slot model and the ground-truth masks (a reference):
+grid of masks), one slot-model checkpoint and the ground-truth masks (a reference). The model's
+numbers are reported under ``pixel_model`` (the committed pixel slot model, the default
+checkpoint), ``dinosaur_model`` (DINOSAUR, Seitzer et al. 2023,
+https://arxiv.org/abs/2209.14860: its patch masks upsampled bilinearly to the image) or
+``video_model``, after the class the checkpoint holds (``model`` in the JSON):
 
 - FG-ARI and mBO per image, and per video: every frame encoded from the same initial slots
   (``pixel_model``, the transform's default) or with the slots carried from frame to frame
@@ -23,13 +27,16 @@ grid of masks), the committed pixel slot model and the ground-truth masks (a ref
 - the same image metrics for initial-slot seeds 0-4 (``init_seeds``; the transform's default
   is seed 0): a model with Gaussian initial slots groups differently per draw, one with learned
   queries (``slot_init="learned"``) does not, and is evaluated once;
-- training throughput (images/s, one thread, from the training run and measured here) and the
-  encoding latency per 64x64 frame of ``SlotEncoderTransform`` (batch 1, one thread).
+- training throughput (images/s, one thread, from the training run and measured here; for
+  DINOSAUR on the frozen ViT features, computed once before training as the example does) and
+  the encoding latency per 64x64 frame of ``SlotEncoderTransform`` (batch 1, one thread).
 
 Usage::
 
     python benchmarks/object_discovery.py                          # writes the files below
     python benchmarks/object_discovery.py --checkpoint runs/slots/pixel/slots.pt --episodes 2
+    python benchmarks/object_discovery.py --checkpoint benchmarks/results/slots/dinosaur/slots.pt \
+        --out benchmarks/results/object_discovery_dinosaur.json
 
 Writes ``benchmarks/results/object_discovery.json`` and ``object_discovery.png`` (examples and
 the FG-ARI learning curve, from the ``progress.csv`` next to the checkpoint).
@@ -38,6 +45,7 @@ the FG-ARI learning curve, from the ``progress.csv`` next to the checkpoint).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import inspect
 import json
 import math
@@ -53,7 +61,14 @@ from torchrl_oc.modules import load_slot_model
 from torchrl_oc.transforms import SlotEncoderTransform, slot_what, slot_where
 from torchrl_oc.utils import ProgressLog
 from torchrl_oc.utils.slot_data import collect_slot_frames, frames_to_float
-from torchrl_oc.utils.slot_training import SlotTrainConfig, pixel_loss, slot_masks
+from torchrl_oc.utils.slot_training import (
+    SlotTrainConfig,
+    background_image,
+    prepare_training_data,
+    sample_batch,
+    slot_masks,
+    train_loss,
+)
 
 RESULTS = Path(__file__).resolve().parent / "results"
 TARGETS = {
@@ -85,6 +100,13 @@ def true_masks(seg: torch.Tensor, n_max: int) -> torch.Tensor:
 
 #: a slot is present when its mask covers this share of the image (the transform's default)
 PRESENT_THRESHOLD = inspect.signature(SlotEncoderTransform).parameters["present_threshold"].default
+#: the results key of each checkpoint's model class
+MODEL_KEYS = {
+    "SlotAutoencoder": "pixel_model",
+    "SlotSegmenter": "pixel_model",
+    "Dinosaur": "dinosaur_model",
+    "VideoSlotModel": "video_model",
+}
 #: the numbers reported per initial-slot seed
 SEED_METRICS = ("fg_ari", "mbo", "video_fg_ari", "where_error_px", "what_reid_present")
 
@@ -191,27 +213,36 @@ def latency_ms(transform, frame: torch.Tensor, repeats: int = 50) -> float:
     return 1000 * float(np.median(times))
 
 
-def train_throughput(model, meta, images, steps: int = 5) -> float:
-    cfg = SlotTrainConfig(
-        **{**meta["config"], "encoder_strides": tuple(meta["config"]["encoder_strides"])}
-    )
+def train_throughput(model, meta, pixels, steps: int = 5) -> float:
+    """Training images/s of the checkpoint's config on uint8 frames ``[..., H, W, 3]``."""
+    fields = {f.name for f in dataclasses.fields(SlotTrainConfig)}
+    config = {k: v for k, v in meta["config"].items() if k in fields}
+    config["encoder_strides"] = tuple(config["encoder_strides"])
+    config["vit_checkpoint"] = ""  # the weights are the checkpoint's own
+    cfg = SlotTrainConfig(**config)
     model = model.train()
-    opt = torch.optim.Adam(model.parameters(), lr=0.0)  # lr 0: the weights stay as loaded
-    bg = images.reshape(-1, *images.shape[-3:]).median(0).values
-    batch = images.reshape(-1, *images.shape[-3:])[: cfg.batch_size]
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.Adam(params, lr=0.0)  # lr 0: the weights stay as loaded
+    bg = background_image(pixels)
+    if cfg.model == "video":  # clips of the first episodes
+        data = prepare_training_data(model, pixels[:, : cfg.clip_length], bg, cfg)
+    else:
+        data = prepare_training_data(model, pixels.reshape(-1, *pixels.shape[-3:])[:64], bg, cfg)
+    batch = sample_batch(data, cfg, torch.Generator().manual_seed(0))
+    images = batch.numel()
     times = []
     for _ in range(steps + 1):
         t0 = time.perf_counter()
-        loss = pixel_loss(model, batch, bg, cfg)
+        loss = train_loss(model, batch, bg, cfg)
         opt.zero_grad()
         loss.backward()
         opt.step()
         times.append(time.perf_counter() - t0)
     model.eval()
-    return cfg.batch_size / float(np.median(times[1:]))
+    return images / float(np.median(times[1:]))
 
 
-def figure(path, images, seg, model_masks, block, curve, n_show=6):
+def figure(path, images, seg, model_masks, block, curve, n_show=6, label="pixel model"):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -221,7 +252,7 @@ def figure(path, images, seg, model_masks, block, curve, n_show=6):
     e, t = images.shape[:2]
     pick = [(i, (3 * i) % t) for i in np.linspace(0, e - 1, n_show).astype(int)]
     fig = plt.figure(figsize=(2 * n_show, 9))
-    rows = [("input", None), ("true ids", None), ("pixel model", model_masks), ("blocks", block)]
+    rows = [("input", None), ("true ids", None), (label, model_masks), ("blocks", block)]
     for j, (i, s) in enumerate(pick):
         for r, (title, masks) in enumerate(rows):
             ax = fig.add_subplot(5, n_show, r * n_show + j + 1)
@@ -274,37 +305,42 @@ def main(argv=None) -> dict:
     results["block_pattern"] = scores(block, block, images, seg, n)
     gt = true_masks(seg, 4)
     results["ground_truth_masks"] = scores(gt, gt, images, seg, n)
+    key = MODEL_KEYS.get(meta["model"], "model")
     # the transform's default: every frame encoded from the same initial slots (seed 0)
     image_masks, _ = slot_masks(model, images, seed=0)
-    results["pixel_model"] = scores(image_masks, image_masks, images, seg, n)
+    results[key] = scores(image_masks, image_masks, images, seg, n)
     # how much the numbers depend on the initial slots (a Gaussian draw, unless init="learned")
     learned = getattr(model.slot_attention, "init", "gaussian") == "learned"
     seeds = {}
     for seed in range(1 if learned else 5):
         masks_s = image_masks if seed == 0 else slot_masks(model, images, seed=seed)[0]
         r = scores(masks_s, masks_s, images, seg, n)
-        seeds[str(seed)] = {key: r[key] for key in SEED_METRICS}
-    results["pixel_model"]["init_seeds"] = seeds
-    results["pixel_model"]["slot_init"] = "learned" if learned else "gaussian"
+        seeds[str(seed)] = {m: r[m] for m in SEED_METRICS}
+    results[key]["init_seeds"] = seeds
+    results[key]["slot_init"] = "learned" if learned else "gaussian"
     # recurrent: the slots of frame t start from those of frame t - 1
     video_masks, _ = slot_masks(model, images, seed=0, recurrent=True)
-    results["pixel_model_recurrent"] = scores(image_masks, video_masks, images, seg, n)
+    results[key + "_recurrent"] = scores(image_masks, video_masks, images, seg, n)
 
     curve_path = args.checkpoint.parent / "progress.csv"
     curve = ProgressLog.read(curve_path) if curve_path.exists() else []
     transform = SlotEncoderTransform.from_checkpoint(args.checkpoint)
     frame = frames["pixels"][0, 0]
-    results["pixel_model"]["latency_ms"] = latency_ms(transform, frame)
-    results["pixel_model"]["train_images_per_s_measured"] = train_throughput(model, meta, images)
+    results[key]["latency_ms"] = latency_ms(transform, frame)
+    results[key]["train_images_per_s_measured"] = train_throughput(model, meta, frames["pixels"])
     if curve:
-        results["pixel_model"]["train_images_per_s_run"] = float(
-            np.mean([r["images_per_s"] for r in curve])
-        )
-        results["pixel_model"]["train_wall_time_s"] = curve[-1]["wall_time_s"]
+        results[key]["train_images_per_s_run"] = float(np.mean([r["images_per_s"] for r in curve]))
+        results[key]["train_wall_time_s"] = curve[-1]["wall_time_s"]
+    mae_path = args.checkpoint.parent / "mae_progress.csv"  # DINOSAUR's ViT pre-training
+    if mae_path.exists():
+        mae_rows = ProgressLog.read(mae_path)
+        results[key]["mae_steps"] = mae_rows[-1]["step"]
+        results[key]["mae_wall_time_s"] = mae_rows[-1]["wall_time_s"]
+        results[key]["mae_held_out_loss"] = mae_rows[-1]["held_out_loss"]
     targets = {}
-    for key, (op, value) in TARGETS.items():
-        got = results["pixel_model"][key]
-        targets[key] = {
+    for name, (op, value) in TARGETS.items():
+        got = results[key][name]
+        targets[name] = {
             "target": f"{op} {value}",
             "value": got,
             "met": bool(got >= value if op == ">=" else got <= value),
@@ -313,6 +349,8 @@ def main(argv=None) -> dict:
         "checkpoint": str(args.checkpoint.relative_to(RESULTS.parent.parent))
         if args.checkpoint.is_relative_to(RESULTS.parent.parent)
         else str(args.checkpoint),
+        "model": meta["model"],
+        "results_key": key,
         "steps": meta.get("steps"),
         "config": meta.get("config"),
         "held_out": {
@@ -332,7 +370,8 @@ def main(argv=None) -> dict:
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=2))
-    figure(args.out.with_suffix(".png"), images, seg, image_masks, block, curve)
+    label = key.replace("_", " ")
+    figure(args.out.with_suffix(".png"), images, seg, image_masks, block, curve, label=label)
     print(json.dumps({"results": results, "targets": targets}, indent=2))
     return out
 

@@ -18,13 +18,31 @@ with 10 learned initial slots (``--slot-init learned``, BO-QSA).
 ``--decoder pixel_mlp`` / ``broadcast8`` train the :class:`~torchrl_oc.modules.SlotAutoencoder`
 with a learned decoder instead (``pixel_mlp`` on ``--sample-pixels`` sampled pixels per image).
 
+``--model dinosaur`` trains DINOSAUR (Seitzer et al. 2023, https://arxiv.org/abs/2209.14860)
+instead, in two stages: a small timm ViT (``--patch-size 4``: a 16x16 grid) is pre-trained
+MAE-style (He et al. 2022, https://arxiv.org/abs/2111.06377) on the training frames for
+``--mae-steps`` (``mae_progress.csv``, resumable from ``mae_checkpoint.pt``) and saved as
+``vit.pt`` (or ``--vit-checkpoint PATH`` is copied there); then the
+:class:`~torchrl_oc.modules.Dinosaur` on that frozen ViT (its features computed once) learns to
+reconstruct its features, with the same evaluation (its patch masks upsampled to the image),
+``progress.csv``, ``--resume`` and final files as the pixel model. It needs
+``--slot-init gaussian``; ``--centre-features`` makes the decoder reconstruct each patch's
+features minus their mean at that patch over the training frames (a variant, not the paper's).
+``--model video`` trains the recurrent :class:`~torchrl_oc.modules.VideoSlotModel` (VideoSAUR,
+https://arxiv.org/abs/2306.04829) the same way on clips of ``--clip-length`` consecutive
+frames (temporal similarity loss plus ``--feature-weight`` times feature reconstruction);
+``--vit-checkpoint`` can reuse the ViT of a DINOSAUR run.
+
 Usage::
 
     python examples/pretrain_slots.py --logdir runs/slots/pixel --robot-rgba 0.08 0.08 0.08 1
     python examples/pretrain_slots.py --logdir runs/slots/pixel --robot-rgba 0.08 0.08 0.08 1 \
         --resume
-
-Only ``--model pixel`` is implemented; ``dinosaur`` and ``video`` raise ``NotImplementedError``.
+    python examples/pretrain_slots.py --logdir runs/slots/dinosaur --model dinosaur \
+        --slot-init gaussian --robot-rgba 0.08 0.08 0.08 1
+    python examples/pretrain_slots.py --logdir runs/slots/video --model video \
+        --slot-init gaussian --robot-rgba 0.08 0.08 0.08 1 \
+        --vit-checkpoint runs/slots/dinosaur/vit.pt
 """
 
 from __future__ import annotations
@@ -43,7 +61,6 @@ from torchrl_oc.modules import save_slot_model
 from torchrl_oc.utils import ProgressLog
 from torchrl_oc.utils.slot_data import (
     collect_slot_frames,
-    frames_to_float,
     load_slot_frames,
     save_slot_frames,
 )
@@ -51,10 +68,14 @@ from torchrl_oc.utils.slot_training import (
     SlotTrainConfig,
     background_image,
     build_slot_model,
+    copy_vit_checkpoint,
     evaluate_slot_model,
     lr_factor,
-    pixel_loss,
+    prepare_training_data,
+    pretrain_mae,
+    sample_batch,
     save_slot_figure,
+    train_loss,
 )
 
 COLUMNS = (
@@ -158,18 +179,23 @@ def main(argv=None) -> dict:
     torch.set_num_threads(1)
     cfg = make_config(args)  # bad options fail here, before anything is written
     ckpt_path = args.logdir / "checkpoint.pt"
+    mae_path = args.logdir / "mae_checkpoint.pt"  # the ViT models' first stage (MAE)
     run_args = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
+    ckpt = None
     if args.resume:
-        if not ckpt_path.is_file():
+        stored = next((f for f in (ckpt_path, mae_path) if f.is_file()), None)
+        if stored is None:
             raise FileNotFoundError(f"--resume: no checkpoint at {ckpt_path}.")
-        ckpt = torch.load(ckpt_path, weights_only=False)
+        ckpt = torch.load(stored, weights_only=False)
         changed = {k for k, v in ckpt["args"].items() if k not in RESUMABLE and run_args[k] != v}
         if changed:
             raise ValueError(
                 f"--resume with options that differ from the run's: {sorted(changed)}; only "
                 f"{sorted(RESUMABLE)} may change (start a new --logdir instead)."
             )
-    elif ckpt_path.exists():
+        if stored != ckpt_path:
+            ckpt = None  # stopped during MAE pre-training: pretrain_mae resumes it
+    elif ckpt_path.exists() or mae_path.exists():
         raise FileExistsError(
             f"{args.logdir} already holds a run; pass --resume or a new --logdir."
         )
@@ -179,13 +205,27 @@ def main(argv=None) -> dict:
     train, held_out = get_frames(args)
     pixels = train["pixels"].reshape(-1, *train["pixels"].shape[-3:])
     background = background_image(pixels)
+    vit_path = None
+    if cfg.model != "pixel" and cfg.vit_checkpoint:
+        vit_path = copy_vit_checkpoint(cfg.vit_checkpoint, args.logdir)
+    elif cfg.model != "pixel":  # stage 1: MAE pre-training of the ViT on the same frames
+        vit_path = pretrain_mae(
+            pixels,
+            cfg,
+            args.logdir,
+            held_out=held_out["pixels"],
+            eval_every=args.eval_every,
+            run_args=run_args,
+            progress=args.progress,
+        )
     torch.manual_seed(cfg.seed)
-    model = build_slot_model(cfg, args.image_size)
-    optim = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    model = build_slot_model(cfg, args.image_size, vit_checkpoint=vit_path)
+    data = prepare_training_data(model, train["pixels"], background, cfg)  # frozen ViT: once
+    optim = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=cfg.lr)
     sched = torch.optim.lr_scheduler.LambdaLR(optim, lambda s: lr_factor(s, cfg))
     gen = torch.Generator().manual_seed(cfg.seed)
     step, rows, wall = 0, [], 0.0
-    if args.resume:
+    if ckpt is not None:
         model.load_state_dict(ckpt["model"])
         optim.load_state_dict(ckpt["optim"])
         sched.load_state_dict(ckpt["sched"])
@@ -216,10 +256,9 @@ def main(argv=None) -> dict:
     stop = cfg.total_steps if args.stop_at is None else min(args.stop_at, cfg.total_steps)
     while step < stop:
         t0 = time.perf_counter()
-        idx = torch.randint(0, pixels.shape[0], (cfg.batch_size,), generator=gen)
-        images = frames_to_float(pixels[idx])
+        batch = sample_batch(data, cfg, gen)  # frames (the video model: clips)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
-            loss = pixel_loss(model, images, background, cfg, gen)
+            loss = train_loss(model, batch, background, cfg, gen)
         optim.zero_grad(set_to_none=True)
         loss.backward()
         if cfg.grad_clip:
@@ -229,7 +268,7 @@ def main(argv=None) -> dict:
         step += 1
         wall += time.perf_counter() - t0
         losses.append(float(loss.detach()))
-        n_block += cfg.batch_size
+        n_block += batch.numel()
         bar.update(1)
         bar.set_postfix(loss=f"{losses[-1]:.4f}")
         if step % args.eval_every == 0 or step in (cfg.total_steps, stop):
@@ -259,6 +298,7 @@ def main(argv=None) -> dict:
         args=run_args,
         eval={k: final[k] for k in ("fg_ari", "mbo", "video_fg_ari", "mse", "puck_mse")},
         steps=step,
+        mae=ProgressLog.read(args.logdir / "mae_progress.csv")[-1] if mae_path.exists() else None,
         camera_zoom=args.camera_zoom,
         robot_rgba=args.robot_rgba,
     )
