@@ -3,7 +3,7 @@
 The runs are long and live outside the repository (checkpoints stay out of git)::
 
     python examples/smorl.py --n-objects 3 --logdir ~/torchrl_oc_runs/smorl/gt_attention_3obj/seed0
-    python benchmarks/smorl_results.py ~/torchrl_oc_runs/smorl
+    python benchmarks/smorl_results.py ~/torchrl_oc_runs/smorl [more roots ...]
 
 For every run directory found (``<root>/<name>/seed<k>/`` with a ``progress.csv``) this copies
 ``progress.csv``, ``progress.png``, ``config.json``, ``command.txt`` (and ``summary.json`` of a
@@ -66,6 +66,8 @@ def summarize(run_dir: Path) -> dict:
         "updates": int(last.get("updates", 0)),
         "batch_size": int(config["batch_size"]),
         "utd": float(config["utd"]),
+        # runs before the option existed used MultiObjectRearrange's default, Fetch's 0.05 m
+        "action_scale": float(config.get("action_scale", 0.05)),
         "eval_episodes": int(config["eval_episodes"]),
         "last_avg_final_distance": last.get("avg_final_distance"),
         "last_passive_distance": last.get("passive_distance"),
@@ -90,12 +92,16 @@ def summarize(run_dir: Path) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("root", type=Path, help="folder holding <name>/seed<k>/ runs")
+    parser.add_argument("roots", type=Path, nargs="+", help="folders holding <name>/seed<k>/ runs")
     parser.add_argument("--output", type=Path, default=OUT)
     args = parser.parse_args()
-    runs = sorted(p.parent for p in args.root.glob("*/seed*/progress.csv"))
+    runs = sorted(p.parent for root in args.roots for p in root.glob("*/seed*/progress.csv"))
     if not runs:
-        sys.exit(f"No runs (<name>/seed<k>/progress.csv) under {args.root}.")
+        sys.exit(f"No runs (<name>/seed<k>/progress.csv) under {args.roots}.")
+    names = [(run_name(json.loads((r / "config.json").read_text())), r.name) for r in runs]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        sys.exit(f"Several runs would be copied to the same folder: {twice}; collect one of each.")
     summaries = []
     by_objects: dict[str, list[Path]] = {}
     for run in runs:

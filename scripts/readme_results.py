@@ -315,9 +315,9 @@ def smorl() -> list[str]:
         "the passive policy on the same episodes; runs in `benchmarks/results/smorl/`), "
         f"`{data['command']}`:",
         "",
-        "| run | env steps | updates (batch, per env step) | final distance / passive (last) "
-        "| per evaluation | success | env steps/s | updates/s |",
-        "|---|---|---|---|---|---|---|---|",
+        "| run | action scale (m) | env steps | updates (batch, per env step) "
+        "| final distance / passive (last) | per evaluation | success | env steps/s | updates/s |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for run in data["runs"]:
         steps = f"{run['env_steps']:,}" + (
@@ -325,7 +325,8 @@ def smorl() -> list[str]:
         )
         per_eval = ", ".join(f"{r:.2f}" for _, r in run["ratio_to_passive_per_eval"])
         lines.append(
-            f"| {run['name']} | {steps} | {run['updates']:,} ({run['batch_size']}, "
+            f"| {run['name']} | {run.get('action_scale', 0.05):g} | {steps} | "
+            f"{run['updates']:,} ({run['batch_size']}, "
             f"{run['utd']:g}) | {_fmt(run['last_avg_final_distance'], '.3f')} / "
             f"{_fmt(run['last_passive_distance'], '.3f')} = "
             f"{_fmt(run['last_ratio_to_passive'])} | {per_eval} | "
