@@ -24,6 +24,8 @@ https://arxiv.org/abs/2209.14860: its patch masks upsampled bilinearly to the im
   and ``what_reid`` with the nearest slot taken among the slots the transform reports
   ``present`` only (``what_reid_present``: SMORL's matching reward never matches an absent
   slot; the target is checked on this one);
+- ``mask_max_mean``: the mean over pixels of the largest slot mask (1 for one-hot masks,
+  1 / K for masks that do not decide between the K slots);
 - the same image metrics for initial-slot seeds 0-4 (``init_seeds``; the transform's default
   is seed 0): a model with Gaussian initial slots groups differently per draw, one with learned
   queries (``slot_init="learned"``) does not, and is evaluated once;
@@ -186,6 +188,8 @@ def scores(image_masks, video_masks, images, seg, n) -> dict:
         "mbo": float(mbo(image_masks, seg).nanmean()),
         "video_fg_ari": float(video_fg_ari(video_masks, seg).nanmean()),
         "video_mbo": float(video_mbo(video_masks, seg).nanmean()),
+        # how decided the masks are: 1 for one-hot masks, 1 / K for uniform ones
+        "mask_max_mean": float(image_masks.max(-3).values.mean()),
     }
     out.update(where_and_what(video_masks, images, seg, n))
     by_n = {}

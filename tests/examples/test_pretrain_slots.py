@@ -165,6 +165,8 @@ def test_dinosaur_pretrains_its_vit_trains_and_benchmarks(frames_dir, tmp_path):
     assert set(out["targets"]) == set(benchmark.TARGETS)
     assert out["results"]["dinosaur_model"]["mae_steps"] == 3
     assert "dinosaur_model_recurrent" in out["results"]
+    assert 1 / 3 - 1e-6 <= out["results"]["dinosaur_model"]["mask_max_mean"] <= 1.0
+    assert out["results"]["ground_truth_masks"]["mask_max_mean"] == 1.0
     assert (tmp_path / "bench.png").stat().st_size > 0
 
 

@@ -512,3 +512,19 @@ def test_committed_encoder_finds_the_pucks_on_real_frames():
             colour = td["pixels"][t][seg == puck].float().mean(0) / 255
             assert (slots["what"][t, dist.argmin()] - colour).abs().max() < 0.1
     env.close()
+
+
+@pytest.mark.slow  # inductor compiles C++ for the CPU: minutes on the shared 2 cores
+def test_compiled_grouping_matches_eager_and_pickles(frames):
+    import pickle
+
+    eager = SlotEncoderTransform(_model())
+    compiled = SlotEncoderTransform(_model(), compile=True)
+    td = TensorDict(pixels=frames[:2], batch_size=[2])
+    a, b = compiled(td.clone())["slots"], eager(td.clone())["slots"]
+    assert compiled._compiled_group is not None
+    for key in ("embedding", "mask", "where", "what"):
+        torch.testing.assert_close(a[key], b[key], atol=1e-4, rtol=1e-4)
+    assert (a["present"] == b["present"]).all()
+    copy = pickle.loads(pickle.dumps(compiled))
+    assert copy.compile and copy._compiled_group is None  # compiles again when used

@@ -202,6 +202,11 @@ class SlotEncoderTransform(Transform):
             its slots instead of being encoded again, e.g. the constant ``"goal_pixels"`` of
             ``MultiObjectRearrange`` (half the encoding cost with a goal image). Defaults to
             ``False``.
+        compile (bool): run the model's grouping under ``torch.compile`` (fixed shapes: one
+            compilation per batch shape, a minute or more on a CPU core the first time a shape
+            is seen). On the committed 64x64 encoder it cut the latency of one frame by 2.5x
+            (``benchmarks/results/object_discovery.json``). The compiled function is not
+            pickled: a copy of the transform compiles again. Defaults to ``False``.
 
     Examples:
         >>> import torch
@@ -246,6 +251,7 @@ class SlotEncoderTransform(Transform):
         frozen: bool = True,
         check_range: bool = True,
         reuse_unchanged: bool = False,
+        compile: bool = False,
     ) -> None:
         in_keys = _as_key_list("in_keys", in_keys)
         out_keys = _as_key_list("out_keys", out_keys)
@@ -297,6 +303,8 @@ class SlotEncoderTransform(Transform):
         self.frozen = bool(frozen)
         self.check_range = bool(check_range)
         self.reuse_unchanged = bool(reuse_unchanged)
+        self.compile = bool(compile)
+        self._compiled_group = None
         self.checkpoint_metadata: dict[str, Any] | None = None
         if self.frozen:
             model.requires_grad_(False)
@@ -307,7 +315,7 @@ class SlotEncoderTransform(Transform):
             probe = torch.zeros(
                 1, self.in_channels, *self.image_size, device=param.device, dtype=param.dtype
             )
-            slots, masks = self._group(probe, self._initial_slots(1))
+            slots, masks = self._group_eager(probe, self._initial_slots(1))
         if not (isinstance(masks, torch.Tensor) and isinstance(slots, torch.Tensor)):
             what = ".attention" if mask_source == "attention" else ".masks"
             raise TypeError(
@@ -375,6 +383,18 @@ class SlotEncoderTransform(Transform):
 
     def _group(self, x: torch.Tensor, init: torch.Tensor):
         """``(slots, masks)`` of ``x`` ``[M, C, H, W]`` from the initial slots ``init``."""
+        if not self.compile:
+            return self._group_eager(x, init)
+        if self._compiled_group is None:
+            self._compiled_group = torch.compile(self._group_eager, dynamic=False)
+        return self._compiled_group(x, init)
+
+    def __getstate__(self):
+        state = super().__getstate__()
+        state["_compiled_group"] = None  # compiled code does not pickle; copies compile again
+        return state
+
+    def _group_eager(self, x: torch.Tensor, init: torch.Tensor):
         if self.mask_source == "attention":
             group = getattr(self.model, "group", None)
             if callable(group):
