@@ -31,11 +31,14 @@ https://arxiv.org/abs/2209.14860: its patch masks upsampled bilinearly to the im
   queries (``slot_init="learned"``) does not, and is evaluated once;
 - training throughput (images/s, one thread, from the training run and measured here; for
   DINOSAUR on the frozen ViT features, computed once before training as the example does) and
-  the encoding latency per 64x64 frame of ``SlotEncoderTransform`` (batch 1, one thread).
+  the encoding latency per 64x64 frame of ``SlotEncoderTransform`` (batch 1, one thread; with
+  ``--compiled-latency`` also of ``SlotEncoderTransform(compile=True)``, its compile time, and
+  the eager figure again right after it, under the same load; the 1-min load average is
+  recorded, since the 2 cores are shared).
 
 Usage::
 
-    python benchmarks/object_discovery.py                          # writes the files below
+    python benchmarks/object_discovery.py --compiled-latency       # writes the files below
     python benchmarks/object_discovery.py --checkpoint runs/slots/pixel/slots.pt --episodes 2
     python benchmarks/object_discovery.py --checkpoint benchmarks/results/slots/dinosaur/slots.pt \
         --out benchmarks/results/object_discovery_dinosaur.json
@@ -51,12 +54,14 @@ import dataclasses
 import inspect
 import json
 import math
+import os
 import platform
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
+from tensordict import TensorDict
 
 from torchrl_oc.metrics import fg_ari, mbo, video_fg_ari, video_mbo
 from torchrl_oc.modules import load_slot_model
@@ -80,6 +85,7 @@ TARGETS = {
     "what_reid_present": (">=", 0.95),
     "where_error_px": ("<=", 2.0),
     "latency_ms": ("<=", 5.0),
+    "latency_ms_compiled": ("<=", 5.0),  # with --compiled-latency
 }
 
 
@@ -204,8 +210,6 @@ def scores(image_masks, video_masks, images, seg, n) -> dict:
 
 
 def latency_ms(transform, frame: torch.Tensor, repeats: int = 50) -> float:
-    from tensordict import TensorDict
-
     td = TensorDict({"pixels": frame}, [])
     for _ in range(5):
         transform._call(td.clone())
@@ -289,6 +293,11 @@ def main(argv=None) -> dict:
     p.add_argument("--episodes", type=int, default=4, help="held-out episodes per puck count")
     p.add_argument("--episode-steps", type=int, default=40)
     p.add_argument("--out", type=Path, default=RESULTS / "object_discovery.json")
+    p.add_argument(
+        "--compiled-latency",
+        action="store_true",
+        help="also time SlotEncoderTransform(compile=True) (torch.compile: minutes to compile)",
+    )
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     model, meta = load_slot_model(args.checkpoint)
@@ -331,6 +340,15 @@ def main(argv=None) -> dict:
     transform = SlotEncoderTransform.from_checkpoint(args.checkpoint)
     frame = frames["pixels"][0, 0]
     results[key]["latency_ms"] = latency_ms(transform, frame)
+    results[key]["latency_load_average"] = os.getloadavg()[0]
+    if args.compiled_latency:
+        compiled = SlotEncoderTransform.from_checkpoint(args.checkpoint, compile=True)
+        t0 = time.perf_counter()
+        compiled._call(TensorDict({"pixels": frame}, []))
+        results[key]["compile_s"] = time.perf_counter() - t0
+        results[key]["latency_ms_compiled"] = latency_ms(compiled, frame)
+        # the eager figure again, right after, under the same load
+        results[key]["latency_ms_eager_after"] = latency_ms(transform, frame)
     results[key]["train_images_per_s_measured"] = train_throughput(model, meta, frames["pixels"])
     if curve:
         results[key]["train_images_per_s_run"] = float(np.mean([r["images_per_s"] for r in curve]))
@@ -343,6 +361,8 @@ def main(argv=None) -> dict:
         results[key]["mae_held_out_loss"] = mae_rows[-1]["held_out_loss"]
     targets = {}
     for name, (op, value) in TARGETS.items():
+        if name not in results[key]:
+            continue
         got = results[key][name]
         targets[name] = {
             "target": f"{op} {value}",

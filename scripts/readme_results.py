@@ -226,6 +226,55 @@ def _robot_look(held: dict) -> str:
     return f", robot drawn in one colour `robot_rgba={tuple(rgba)}`"
 
 
+def feature_models(metrics) -> list[str]:
+    """DINOSAUR and the video model on the in-domain MAE ViT (their own benchmark files)."""
+    rows = []
+    for name in ("dinosaur", "video"):
+        data = _load(f"object_discovery_{name}.json")
+        if data is not None:
+            rows.append((name, data))
+    if not rows:
+        return []
+    cfg = rows[0][1]["config"]
+    lines = [
+        f"**Feature reconstruction** on a ViT pre-trained MAE-style on the env's own frames "
+        f"(patch {cfg.get('patch_size')}, width {cfg.get('vit_dim')}, depth "
+        f"{cfg.get('vit_depth')}; frozen), on the same held-out episodes "
+        "(`benchmarks/results/object_discovery_{dinosaur,video}.json`; `mask_max_mean` is the "
+        "mean of the largest slot mask per pixel, 1 / K for masks that pick no slot):",
+        "",
+        "| model | steps | "
+        + " | ".join(label for _, label, _ in metrics[:3] + metrics[4:6])
+        + " | mask_max_mean | latency (ms) |",
+        "|---|---|" + "---|" * 7,
+    ]
+    pixel = (_load("object_discovery.json") or {}).get("results", {})
+    pixel_ari = pixel.get("pixel_model", {}).get("fg_ari")
+    verdicts = []
+    for _, data in rows:
+        res = data["results"]
+        r = res[data["results_key"]]
+        values = " | ".join(_fmt(r.get(k), spec) for k, _, spec in metrics[:3] + metrics[4:6])
+        lines.append(
+            f"| {data['model']} (`{data['checkpoint']}`) | {data['steps']} | {values} | "
+            f"{_fmt(r.get('mask_max_mean'), '.3f')} | {_fmt(r.get('latency_ms'), '.1f')} |"
+        )
+        block = res["block_pattern"]["fg_ari"]
+        side = "below" if r["fg_ari"] < block else "above"
+        verdicts.append(f"{data['model']} {side} the block pattern ({block:.3f})")
+    best = max(data["results"][data["results_key"]]["fg_ari"] for _, data in rows)
+    beats = pixel_ari is not None and best > pixel_ari
+    lines += [
+        "",
+        f"Feature reconstruction {'beats' if beats else 'does not beat'} the pixel model here "
+        f"(image FG-ARI {best:.3f} at best vs {_fmt(pixel_ari, '.3f')}): "
+        + "; ".join(verdicts)
+        + ".",
+        "",
+    ]
+    return lines
+
+
 def object_discovery() -> list[str]:
     data = _load("object_discovery.json")
     if data is None:
@@ -288,6 +337,17 @@ def object_discovery() -> list[str]:
         ]
     elif seeds:
         lines += ["The pixel model's initial slots are learned queries: no draw to vary.", ""]
+    compiled = pixel.get("latency_ms_compiled")
+    if compiled is not None:
+        lines += [
+            f"Under `torch.compile` (`SlotEncoderTransform(compile=True)`) the same frame takes "
+            f"{_fmt(compiled, '.1f')} ms, against {_fmt(pixel.get('latency_ms_eager_after'), '.1f')}"
+            f" ms eager timed right after it (compiling took {_fmt(pixel.get('compile_s'), '.0f')}"
+            f" s; 1-min load average {_fmt(pixel.get('latency_load_average'), '.1f')} on the 2 "
+            "shared cores).",
+            "",
+        ]
+    lines += feature_models(metrics)
     other = _load("object_discovery_fetch_look.json")
     if other is not None:
         o, oc = other["results"]["pixel_model"], other["config"]
