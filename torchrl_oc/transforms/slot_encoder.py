@@ -204,8 +204,8 @@ class SlotEncoderTransform(Transform):
             ``False``.
         compile (bool): run the model's grouping under ``torch.compile`` (fixed shapes: one
             compilation per batch shape, a minute or more on a CPU core the first time a shape
-            is seen). On the committed 64x64 encoder it cut the latency of one frame by 2.5x
-            (``benchmarks/results/object_discovery.json``). The compiled function is not
+            is seen); it lowers the latency of one frame (the committed encoder's figures are
+            in ``benchmarks/results/object_discovery.json``). The compiled function is not
             pickled: a copy of the transform compiles again. Defaults to ``False``.
 
     Examples:
