@@ -162,7 +162,8 @@ def test_dinosaur_pretrains_its_vit_trains_and_benchmarks(frames_dir, tmp_path):
     out = benchmark.main(["--checkpoint", str(logdir / "slots.pt"), "--episodes", "1",
                           "--episode-steps", "3", "--out", str(tmp_path / "bench.json")])  # fmt: skip
     assert out["model"] == "Dinosaur" and out["results_key"] == "dinosaur_model"
-    assert set(out["targets"]) == set(benchmark.TARGETS)
+    # every target but the compiled latency, measured only with --compiled-latency
+    assert set(out["targets"]) == set(benchmark.TARGETS) - {"latency_ms_compiled"}
     assert out["results"]["dinosaur_model"]["mae_steps"] == 3
     assert "dinosaur_model_recurrent" in out["results"]
     assert 1 / 3 - 1e-6 <= out["results"]["dinosaur_model"]["mask_max_mean"] <= 1.0
