@@ -220,7 +220,8 @@ def test_sac_actor_starts_at_its_init_scale(init_scale):
         },
         [64],
     )
-    median = float(actor(td)["scale"].median())
+    with torch.no_grad():
+        median = float(actor(td)["scale"].median())
     assert init_scale / 2 < median < init_scale * 2
     with pytest.raises(ValueError, match="init_scale must be a finite number > 0"):
         normal_param_extractor(0.0)
