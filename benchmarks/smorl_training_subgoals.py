@@ -10,7 +10,10 @@ object to its goal at the first and the last step of every episode, separately f
 
 Writes ``training_subgoals.json`` into the run directory: per block of ``--block`` episodes the
 mean start / final distance and the share solved (final distance < the run's solved
-threshold), for arm and puck goals. (Episodes overwritten by a full buffer are not counted.)
+threshold), for arm and puck goals; for puck goals also the arm's own distance to the goal
+position and to the puck after the first and the last step (the arm to the goal near 0: the
+policy reaches for the goal spot instead of pushing the puck there; the arm to the puck near 0:
+it goes to the puck). (Episodes overwritten by a full buffer are not counted.)
 """
 
 from __future__ import annotations
@@ -44,6 +47,16 @@ def main() -> None:
     reward = data["next", "reward"].reshape(-1, horizon)
     start, final = -reward[:, 0], -reward[:, -1]
     is_arm = data["goal", "what"].argmax(-1).reshape(-1, horizon)[:, 0] == 0
+    # the arm's own distance to the goal position (the arm is the slot whose what is id 0): in
+    # puck-goal episodes it tells whether the policy pushes or just reaches for the goal spot
+    slots = data["next", "slots"]
+    arm = slots["what"].argmax(-1) == 0  # [n, K]
+    arm_xy = (slots["where"][..., :2] * arm[..., None]).sum(-2)  # [n, 2]
+    goal_xy = data["goal", "where"][..., :2]
+    arm_to_goal = (arm_xy - goal_xy).norm(dim=-1).reshape(-1, horizon)
+    target = slots["what"].argmax(-1) == data["goal", "what"].argmax(-1)[..., None]  # goal object
+    target_xy = (slots["where"][..., :2] * target[..., None]).sum(-2)
+    arm_to_object = (arm_xy - target_xy).norm(dim=-1).reshape(-1, horizon)
     blocks = []
     for lo in range(0, reward.shape[0], args.block):
         sl = slice(lo, lo + args.block)
@@ -56,6 +69,11 @@ def main() -> None:
                 "final_distance": round(float(f.mean()), 4) if mask.any() else None,
                 "solved": round(float((f < threshold).float().mean()), 3) if mask.any() else None,
             }
+            if name == "puck" and mask.any():
+                row[name]["arm_to_goal_first"] = round(float(arm_to_goal[sl][mask, 0].mean()), 4)
+                row[name]["arm_to_goal_final"] = round(float(arm_to_goal[sl][mask, -1].mean()), 4)
+                row[name]["arm_to_puck_first"] = round(float(arm_to_object[sl][mask, 0].mean()), 4)
+                row[name]["arm_to_puck_final"] = round(float(arm_to_object[sl][mask, -1].mean()), 4)
         blocks.append(row)
         print(json.dumps(row), flush=True)
     out = {
