@@ -59,6 +59,7 @@ from tqdm.auto import tqdm
 
 from torchrl_oc.modules import save_slot_model
 from torchrl_oc.utils import ProgressLog
+from torchrl_oc.utils.run_dir import atomic_save
 from torchrl_oc.utils.slot_data import (
     collect_slot_frames,
     load_slot_frames,
@@ -234,8 +235,7 @@ def main(argv=None) -> dict:
     log = ProgressLog(args.logdir / "progress.csv", COLUMNS, rows=rows)
 
     def checkpoint():
-        tmp = ckpt_path.with_name("checkpoint.pt.tmp")
-        torch.save(
+        atomic_save(
             {
                 "model": model.state_dict(),
                 "optim": optim.state_dict(),
@@ -246,9 +246,8 @@ def main(argv=None) -> dict:
                 "wall_time_s": wall,
                 "args": run_args,
             },
-            tmp,
+            ckpt_path,
         )
-        tmp.replace(ckpt_path)
 
     bar = tqdm(total=cfg.total_steps, initial=step, disable=not args.progress, desc="slots")
     losses, t_block, n_block = [], time.perf_counter(), 0

@@ -19,7 +19,7 @@ from typing import Any
 
 import torch
 
-__all__ = ["load_checkpoint", "parse_dataclass", "prepare_logdir", "save_checkpoint"]
+__all__ = ["atomic_save", "load_checkpoint", "parse_dataclass", "prepare_logdir", "save_checkpoint"]
 
 _TYPES = {"int": int, "float": float, "str": str, "Path": Path}
 
@@ -89,6 +89,22 @@ def prepare_logdir(cfg, logdir: Path, resume: bool, resumable: Collection[str]) 
     logdir.mkdir(parents=True, exist_ok=True)
     config_path.write_text(json.dumps(current, indent=2) + "\n")
     (logdir / "command.txt").write_text(" ".join(["python", *sys.argv]) + "\n")
+
+
+def atomic_save(obj: Any, path: str | Path) -> Path:
+    """``torch.save(obj, path)`` through a temporary file, so a killed run never leaves half a file.
+
+    Examples:
+        >>> import tempfile, torch
+        >>> path = atomic_save({"step": 3}, Path(tempfile.mkdtemp()) / "state.pt")
+        >>> torch.load(path)["step"], path.with_name("state.pt.tmp").exists()
+        (3, False)
+    """
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    tmp.replace(path)
+    return path
 
 
 def save_checkpoint(path: Path, buffers: Mapping[str, Any], state: dict) -> None:

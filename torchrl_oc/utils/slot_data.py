@@ -19,6 +19,8 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+from torchrl_oc.utils.run_dir import atomic_save
+
 __all__ = ["collect_slot_frames", "frames_to_float", "load_slot_frames", "save_slot_frames"]
 
 
@@ -116,12 +118,9 @@ def save_slot_frames(path: str | os.PathLike, frames: TensorDict, **info: Any) -
     """Write frames (and how they were collected) to ``path`` atomically."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(
-        {"frames": frames.to_dict(), "batch_size": list(frames.batch_size), "info": info}, tmp
+    return atomic_save(
+        {"frames": frames.to_dict(), "batch_size": list(frames.batch_size), "info": info}, path
     )
-    tmp.replace(path)
-    return path
 
 
 def load_slot_frames(path: str | os.PathLike) -> tuple[TensorDict, dict[str, Any]]:

@@ -39,6 +39,7 @@ from torchrl_oc.modules import Dinosaur, MaskedAutoencoder, SlotAutoencoder, Vid
 from torchrl_oc.modules.slot_segmenter import SlotSegmenter
 from torchrl_oc.objectives import TemporalSimilarityLoss
 from torchrl_oc.utils.progress import ProgressLog
+from torchrl_oc.utils.run_dir import atomic_save
 from torchrl_oc.utils.slot_data import frames_to_float
 
 __all__ = [
@@ -655,8 +656,7 @@ def pretrain_mae(
             bar.write(
                 f"mae step {step}: loss {row['loss']:.4f}, held out {row['held_out_loss']:.4f}"
             )
-            tmp = ckpt_path.with_name(ckpt_path.name + ".tmp")
-            torch.save(
+            atomic_save(
                 {
                     "mae": mae.state_dict(),
                     "optim": optim.state_dict(),
@@ -667,17 +667,13 @@ def pretrain_mae(
                     "wall_time_s": wall,
                     "args": run_args,
                 },
-                tmp,
+                ckpt_path,
             )
-            tmp.replace(ckpt_path)
             losses, t_block, n_block = [], time.perf_counter(), 0
     bar.close()
     if step < cfg.mae_steps:
         return None
-    tmp = vit_path.with_name(vit_path.name + ".tmp")
-    torch.save(mae.vit.state_dict(), tmp)
-    tmp.replace(vit_path)
-    return vit_path
+    return atomic_save(mae.vit.state_dict(), vit_path)
 
 
 def copy_vit_checkpoint(src: str | Path, logdir: str | Path) -> Path:
