@@ -10,7 +10,10 @@ For every run directory found (``<root>/<name>/seed<k>/`` with a ``progress.csv`
 finished run, ``ood.json`` of ``benchmarks/smorl_eval_ood.py`` and ``training_subgoals.json`` of
 ``benchmarks/smorl_training_subgoals.py`` where present) to ``benchmarks/results/smorl/<representation>_<policy>_<n>obj/seed<k>/`` (the
 folder name comes from the run's ``config.json``; ``_h<H>`` is added for a ``--horizon`` other
-than the mode's default and ``_eval<m>obj`` when it was evaluated on another number of objects), draws one overlay PNG per number of training objects with the
+than the mode's default, ``_concat`` for the no-attention ablation (``--aggregation concat``),
+``_<k>k`` for a budget other than the first runs' 30,000 env steps, and ``_eval<m>obj`` when it
+was evaluated on another number of objects), draws one overlay PNG per number of training
+objects with the
 passive-policy lines (:func:`torchrl_oc.smorl.plot.plot_distance_runs`) and writes
 ``benchmarks/results/smorl/summary.json``: per run the env steps reached (a run short of its
 ``--steps`` is marked partial), the updates, the last and best average final distance, the
@@ -45,6 +48,10 @@ def run_name(config: dict) -> str:
     name = f"{config['representation']}_{config['policy']}_{config['n_objects']}obj"
     if int(config.get("horizon", 0)):  # a sub-goal horizon other than the mode's default
         name += f"_h{int(config['horizon'])}"
+    if config.get("aggregation", "attention") != "attention":
+        name += f"_{config['aggregation']}"
+    if int(config["steps"]) != 30000:  # the budget of the first runs
+        name += f"_{int(config['steps']) // 1000}k"
     eval_n = int(config.get("eval_n_objects", 0))
     if eval_n and eval_n != int(config["n_objects"]):
         name += f"_eval{eval_n}obj"

@@ -15,6 +15,10 @@ Learning with Object-centric Representations", ICLR 2021, https://arxiv.org/abs/
                   full goal, 50-step episodes, HER (future, 80 %), reward ``-sum_k d_k``
 ================  ====================================================================
 
+``--aggregation concat`` keeps everything of ``attention`` but the attention: its networks read
+the slots concatenated in order (``ConcatenatedSlots``), the ablation that asks whether the
+attention or the SMORL goals and data decide a result.
+
 ``--representation gt`` gives the slots from the simulator (``GroundTruthSlots``);
 ``--representation slots --encoder PATH`` encodes the rendered images with a pre-trained slot
 model (``SlotEncoderTransform.from_checkpoint``).
@@ -83,6 +87,7 @@ REPRESENTATIONS = ("gt", "slots")
 POLICIES = ("attention", "flat")
 MODES = ("rearrange", "push")
 WARMUP_POLICIES = ("policy", "random")
+AGGREGATIONS = ("attention", "concat")
 COLUMNS = (
     "env_steps",
     "avg_final_distance",
@@ -181,6 +186,10 @@ class Config:
     """key / query size per head (the reference: 8 for 2 objects, 16 for 3-4)"""
     learned_queries: int = 0
     """input-independent attention queries"""
+    aggregation: str = "attention"
+    """how the attention policy's networks read the slots: attention (SMORL) or concat (the
+    ablation: MLPs on the slots concatenated in order, same goals and data; a fixed number of
+    slots)"""
     num_cells: int = 128
     """MLP width of the attention networks"""
     policy_depth: int = 2
@@ -215,6 +224,7 @@ def check_config(cfg: Config, parser) -> None:
         ("policy", POLICIES),
         ("mode", MODES),
         ("warmup_policy", WARMUP_POLICIES),
+        ("aggregation", AGGREGATIONS),
     ):
         if getattr(cfg, name) not in valid:
             parser.error(
@@ -230,6 +240,13 @@ def check_config(cfg: Config, parser) -> None:
         parser.error(
             "--eval-n-objects differs from --n-objects, but a flat policy reads a state vector "
             "of fixed size: only --policy attention works with another number of objects"
+        )
+    if cfg.aggregation == "concat" and cfg.policy != "attention":
+        parser.error("--aggregation concat is an ablation of the attention policy's networks")
+    if cfg.aggregation == "concat" and cfg.eval_n_objects not in (0, cfg.n_objects):
+        parser.error(
+            "--aggregation concat reads a fixed number of slots: evaluate it on --n-objects "
+            "(or use --aggregation attention)"
         )
     if cfg.policy == "flat" and cfg.representation != "gt":
         parser.error("--policy flat reads the simulator state: use it with --representation gt")
@@ -352,6 +369,7 @@ class Agent:
                 num_heads=cfg.num_heads,
                 head_dim=cfg.head_dim,
                 num_learned_queries=cfg.learned_queries,
+                num_slots=slots.shape[-1] if cfg.aggregation == "concat" else None,
                 num_cells=cfg.num_cells,
                 in_loc=torch.cat([torch.zeros(what_dim), mean]),
                 in_scale=torch.cat([torch.ones(what_dim), std]),

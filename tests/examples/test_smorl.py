@@ -49,8 +49,9 @@ def one_thread():
             "1",
         ],
         ["--policy", "flat"],
+        ["--policy", "attention", "--aggregation", "concat"],
     ],
-    ids=["attention", "attention-push-ood", "flat"],
+    ids=["attention", "attention-push-ood", "flat", "concat-ablation"],
 )
 def test_smoke_run_of_each_mode(extra, tmp_path):
     logdir = tmp_path / "run"
@@ -107,6 +108,9 @@ def test_bad_input_is_refused_before_anything_is_written(tmp_path):
         ["--init-scale", "0"],
         ["--action-scale", "-0.1"],
         ["--warmup-policy", "scripted"],
+        ["--aggregation", "sum"],
+        ["--aggregation", "concat", "--policy", "flat"],
+        ["--aggregation", "concat", "--n-objects", "2", "--eval-n-objects", "3"],
     ):
         with pytest.raises(SystemExit):
             example.parse_config(argv)

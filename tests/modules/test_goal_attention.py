@@ -9,6 +9,7 @@ from torchrl.data import Bounded
 from torchrl.objectives import DDPGLoss, SACLoss, TD3Loss
 
 from torchrl_oc.modules import (
+    ConcatenatedSlots,
     GoalConditionedAttention,
     SlotGoalActor,
     SlotGoalCritic,
@@ -225,3 +226,35 @@ def test_sac_actor_starts_at_its_init_scale(init_scale):
     assert init_scale / 2 < median < init_scale * 2
     with pytest.raises(ValueError, match="init_scale must be a finite number > 0"):
         normal_param_extractor(0.0)
+
+
+def test_concatenated_slots_ablation_reads_slots_in_order():
+    td = _slots((6,), 3, present=torch.tensor([[True, False, True]]).expand(6, 3))
+    slots = torch.cat([td["slots", "what"], td["slots", "where"]], -1)
+    goal = torch.cat([td["goal", "what"], td["goal", "where"]], -1)
+    cat = ConcatenatedSlots(7, 3)
+    out = cat(slots, goal, td["slots", "present"])
+    expected = torch.cat([slots[:, 0], torch.zeros(6, 7), slots[:, 2], goal], -1)
+    torch.testing.assert_close(out, expected)
+    with pytest.raises(ValueError, match="built for 3 slots of size 7"):
+        cat(slots[:, :2], goal)
+    # in the networks: order matters (unlike the attention), and a fixed slot count is enforced
+    critic = SlotGoalCritic(7, 2, num_slots=3)
+    assert critic.attention.out_features == 3 * 7 + 7
+    value = critic(td.clone())["state_action_value"]
+    shuffled = td.clone()
+    shuffled["slots"] = td["slots"][:, torch.tensor([2, 1, 0])]
+    assert not torch.allclose(critic(shuffled)["state_action_value"], value)
+    loss = SACLoss(
+        make_slot_goal_sac_actor(7, Bounded(-1.0, 1.0, shape=(2,)), num_slots=3),
+        critic,
+        num_qvalue_nets=2,
+    )
+    td["next"] = td.select("slots", "goal").clone()
+    td["next", "reward"] = torch.zeros(6, 1)
+    td["next", "done"] = torch.zeros(6, 1, dtype=torch.bool)
+    td["next", "terminated"] = torch.zeros(6, 1, dtype=torch.bool)
+    out = loss(td)
+    assert torch.isfinite(out["loss_qvalue"]) and torch.isfinite(out["loss_actor"])
+    with pytest.raises(ValueError, match="fixed number of slots"):
+        critic(_slots((6,), 4))

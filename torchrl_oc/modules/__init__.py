@@ -3,6 +3,7 @@
 from torchrl_oc.modules.cnn_encoder import CNNEncoder
 from torchrl_oc.modules.dinosaur import Dinosaur, DinosaurOutput, FeatureProjection
 from torchrl_oc.modules.goal_attention import (
+    ConcatenatedSlots,
     GoalConditionedAttention,
     SlotGoalActor,
     SlotGoalCritic,
@@ -36,6 +37,7 @@ __all__ = [
     "DinosaurOutput",
     "FeatureProjection",
     "GaussianTransitionModel",
+    "ConcatenatedSlots",
     "GoalConditionedAttention",
     "GoalConditionedMLP",
     "MLPPatchDecoder",

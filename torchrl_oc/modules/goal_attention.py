@@ -29,6 +29,7 @@ from torch import nn
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal
 
 __all__ = [
+    "ConcatenatedSlots",
     "GoalConditionedAttention",
     "SlotGoalActor",
     "SlotGoalCritic",
@@ -170,6 +171,59 @@ class GoalConditionedAttention(nn.Module):
         return torch.cat([out, goal], -1)
 
 
+class ConcatenatedSlots(nn.Module):
+    """The ablation of :class:`GoalConditionedAttention`: the slots concatenated, then the goal.
+
+    Reference: SMORL (Zadaianchuk, Seitzer & Martius 2021, https://arxiv.org/abs/2011.14381)
+    motivates the goal attention by comparing it with networks on the concatenated state. This
+    module gives that comparison on the *same* inputs, goals and relabelled data: the output is
+    ``[slot_1, ..., slot_K, goal]`` with absent slots zeroed, ``out_features = num_slots *
+    slot_dim + goal_dim``. It depends on the slot order and needs exactly ``num_slots`` slots,
+    so it only suits slots of a fixed order (e.g. ground-truth slots).
+
+    Args:
+        slot_dim (int): feature size D of a slot.
+        num_slots (int): K, the number of slots it reads.
+
+    Keyword Args:
+        goal_dim (int, optional): size of the goal slot; defaults to ``slot_dim``.
+
+    Examples:
+        >>> import torch
+        >>> cat = ConcatenatedSlots(3, 2)
+        >>> slots, goal = torch.ones(4, 2, 3), torch.zeros(4, 3)
+        >>> present = torch.tensor([[True, False]]).expand(4, 2)
+        >>> cat(slots, goal, present)[0]
+        tensor([1., 1., 1., 0., 0., 0., 0., 0., 0.])
+    """
+
+    def __init__(self, slot_dim: int, num_slots: int, *, goal_dim: int | None = None) -> None:
+        super().__init__()
+        self.slot_dim = _check_positive_int("slot_dim", slot_dim)
+        self.num_slots = _check_positive_int("num_slots", num_slots)
+        self.goal_dim = _check_positive_int("goal_dim", slot_dim if goal_dim is None else goal_dim)
+        self.out_features = self.num_slots * self.slot_dim + self.goal_dim
+
+    def forward(
+        self, slots: torch.Tensor, goal: torch.Tensor, present: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """``[*B, K, D]`` slots, ``[*B, goal_dim]`` goal, ``[*B, K]`` mask -> ``[*B, out]``."""
+        if slots.shape[-2:] != (self.num_slots, self.slot_dim):
+            raise ValueError(
+                f"ConcatenatedSlots was built for {self.num_slots} slots of size "
+                f"{self.slot_dim}, got slots of shape {tuple(slots.shape)}: it reads a fixed "
+                "number of slots; use the attention for a varying number."
+            )
+        if goal.shape[-1] != self.goal_dim or goal.shape[:-1] != slots.shape[:-2]:
+            raise ValueError(
+                f"A goal of shape {tuple(goal.shape)} does not fit slots of shape "
+                f"{tuple(slots.shape)} (expected [*B, {self.goal_dim}])."
+            )
+        if present is not None:
+            slots = slots * present.to(slots.dtype).unsqueeze(-1)
+        return torch.cat([slots.flatten(-2), goal], -1)
+
+
 class SlotGoalNetwork(TensorDictModuleBase):
     """``MLP([GoalConditionedAttention(slots, goal), action])`` reading slots and a goal slot.
 
@@ -200,6 +254,9 @@ class SlotGoalNetwork(TensorDictModuleBase):
         action_dim (int): its size (with ``action_key``). Defaults to 0.
         num_heads, head_dim, num_learned_queries: of :class:`GoalConditionedAttention`.
             Defaults 3, 16, 0.
+        num_slots (int, optional): with it, the slots are concatenated in their order
+            (:class:`ConcatenatedSlots`, the no-attention ablation; exactly this many slots)
+            instead of attended over. Defaults to ``None`` (the goal attention).
         num_cells (int): MLP width. Defaults to 128.
         depth (int): MLP hidden layers. Defaults to 2 (policy; the critic uses 3).
         in_loc, in_scale (torch.Tensor, optional): ``[slot_dim]`` input normalisation.
@@ -232,6 +289,7 @@ class SlotGoalNetwork(TensorDictModuleBase):
         num_heads: int = 3,
         head_dim: int = 16,
         num_learned_queries: int = 0,
+        num_slots: int | None = None,
         num_cells: int = 128,
         depth: int = 2,
         in_loc: torch.Tensor | None = None,
@@ -255,12 +313,15 @@ class SlotGoalNetwork(TensorDictModuleBase):
         if action_key is not None:
             self.in_keys.append(action_key)
         self.out_keys = list(out_keys)
-        self.attention = GoalConditionedAttention(
-            slot_dim,
-            num_heads=num_heads,
-            head_dim=head_dim,
-            num_learned_queries=num_learned_queries,
-        )
+        if num_slots is None:
+            self.attention = GoalConditionedAttention(
+                slot_dim,
+                num_heads=num_heads,
+                head_dim=head_dim,
+                num_learned_queries=num_learned_queries,
+            )
+        else:
+            self.attention = ConcatenatedSlots(slot_dim, num_slots)
         self.mlp = MLP(
             in_features=self.attention.out_features + action_dim,
             out_features=out_features,
