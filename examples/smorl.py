@@ -99,7 +99,13 @@ COLUMNS = (
     "env_steps_per_s",
     "updates_per_s",
     "eval_s",
+    "loss_q",
+    "loss_actor",
+    "alpha",
+    "entropy",
 )
+#: the SAC statistics logged with each evaluation: means over the updates of the last iteration
+LOSS_STATS = ("loss_actor", "loss_q", "alpha", "entropy")
 # options that may differ between a run and its resumption
 RESUMABLE = {"steps", "resume", "checkpoint_every", "num_workers", "progress"}
 
@@ -455,7 +461,7 @@ class Agent:
                 [out["loss_actor"], out["loss_qvalue"], out["alpha"], out["entropy"]]
             ).detach()
         stats /= max(n, 1)
-        return dict(zip(("loss_actor", "loss_q", "alpha", "entropy"), stats.tolist()))
+        return dict(zip(LOSS_STATS, stats.tolist()))
 
     def state_dict(self) -> dict:
         return {
@@ -658,6 +664,7 @@ def main(argv: list[str] | None = None) -> dict:
                 {
                     **run,
                     **ev,
+                    **{k: stats.get(k, math.nan) for k in LOSS_STATS},
                     "env_steps_per_s": run["env_steps"] / max(run["collect_s"], 1e-9),
                     "updates_per_s": run["updates"] / max(run["update_s"], 1e-9),
                 }
