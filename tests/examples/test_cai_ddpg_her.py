@@ -139,3 +139,84 @@ def test_target_update_timing(target_update, tmp_path):
     # one soft update with the final online weights, or three along the way
     once = cfg.polyak * target_before + (1 - cfg.polyak) * online_after
     assert torch.allclose(target_after, once) == (target_update == "episode")
+
+
+def test_shared_actor_pass_loss_matches_goal_ddpg_loss(tmp_path):
+    """One actor pass for the actor loss and the penalty: GoalDDPGLoss's losses and gradients."""
+    from torchrl_oc.objectives import GoalDDPGLoss
+
+    cfg = example.parse_config([*SMALL, "--variant", "her", "--logdir", str(tmp_path)])
+    env = example.make_env(cfg.env)
+    agent = example.Agent(cfg, env)
+    data = env.rollout(cfg.max_episode_steps, break_when_any_done=False)
+    env.close()
+    agent.store(data)
+    assert isinstance(agent.loss, example.SharedActorPassDDPGLoss)
+    reference = GoalDDPGLoss(
+        agent.loss.actor_network,
+        agent.loss.value_network,
+        action_l2=cfg.action_l2,
+        target_clip=agent.loss.target_clip,
+        delay_actor=True,
+        delay_value=True,
+    )
+    reference.make_value_estimator(gamma=cfg.gamma)
+    reference.load_state_dict(agent.loss.state_dict())
+    batch = agent.rb.sample()
+
+    calls = []
+    agent.loss.actor_network.register_forward_hook(lambda *_: calls.append(1))
+
+    def losses_and_grads(loss_module):
+        calls.clear()
+        out = loss_module(batch.clone())
+        out["actor_passes"] = len(calls)
+        params = list(loss_module.actor_network_params.values(True, True))
+        params += list(loss_module.value_network_params.values(True, True))
+        params = [p for p in params if p.requires_grad]  # not the normalisers' statistics
+        grads = torch.autograd.grad(out["loss_actor"] + out["loss_value"], params)
+        return out, torch.cat([g.flatten() for g in grads])
+
+    (ours, grad_ours), (theirs, grad_theirs) = map(losses_and_grads, (agent.loss, reference))
+    for key in ("loss_actor", "loss_value", "loss_action_l2"):
+        torch.testing.assert_close(ours[key], theirs[key], rtol=1e-6, atol=1e-7)
+    assert float(ours["loss_action_l2"]) > 0
+    # the target actor for the critic's target, then one actor pass (not two) for the actor loss
+    assert (int(ours["actor_passes"]), int(theirs["actor_passes"])) == (2, 3)
+    torch.testing.assert_close(grad_ours, grad_theirs, rtol=1e-5, atol=1e-7)
+
+
+def test_flat_soft_update_matches_torchrl_soft_update(tmp_path):
+    """The cached-list soft update moves the targets exactly as torchrl's SoftUpdate does."""
+    from torchrl.objectives import SoftUpdate
+
+    cfg = example.parse_config([*SMALL, "--variant", "her", "--logdir", str(tmp_path)])
+    env = example.make_env(cfg.env)
+    agent = example.Agent(cfg, env)
+    env.close()
+    stock = SoftUpdate(agent.loss, eps=cfg.polyak)  # copies the online weights to the targets
+    with torch.no_grad():
+        for p in agent.loss.parameters():
+            p.add_(torch.randn_like(p))
+    targets = [
+        agent.loss.target_actor_network_params,
+        agent.loss.target_value_network_params,
+    ]
+
+    def flat():
+        return torch.cat([v.detach().flatten() for t in targets for v in t.values(True, True)])
+
+    start = flat().clone()
+    stock.step()
+    stock.step()
+    expected = flat().clone()
+    assert not torch.equal(expected, start)
+    index = 0
+    for t in targets:  # back to the starting targets
+        for v in t.values(True, True):
+            v.data.copy_(start[index : index + v.numel()].view_as(v))
+            index += v.numel()
+    assert isinstance(agent.target_updater, example.FlatSoftUpdate)
+    agent.target_updater.step()
+    agent.target_updater.step()
+    assert torch.equal(flat(), expected)
