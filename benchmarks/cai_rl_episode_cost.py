@@ -32,7 +32,15 @@ measured in the slice, times the schedule's gradient steps (``CAISchedule.total_
 states the rescoring calls of the full run score (the buffer size at each call); evaluations and
 plots per call times their number; checkpoints by a linear fit of their time against the buffer
 size. The model-training and rescoring figures are thus *measured at a realistic buffer size and
-amortised over the schedule*, not taken from a 3000-episode run.
+amortised over the schedule*, not taken from a 3000-episode run. To keep the slice short, each
+training call is timed over at most ``--train-steps-cap`` gradient steps (default 2000 of the
+40,000 and 10,000 the schedule asks for at episodes 199 and 299; the cost of a step does not
+depend on the weights; ``0`` runs them all).
+
+It also records (``_floor``) the matmul FLOPs of one model step and of one DDPG update with the
+single-thread ``torch.mm`` throughput measured here, i.e. the cost of those steps if only their
+matrix products took time, and (``_update_anchor``) our DDPG update against stock torchrl's
+``DDPGLoss`` + ``Adam`` + ``SoftUpdate`` on the same networks and HER batches.
 
 ``--baseline-ref GITREV`` first runs the same measurement on a git worktree of that revision (the
 library and the example of that revision, this script), in a subprocess, on the same machine state,
