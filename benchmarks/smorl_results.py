@@ -5,6 +5,10 @@ The runs are long and live outside the repository (checkpoints stay out of git):
     python examples/smorl.py --n-objects 3 --logdir ~/torchrl_oc_runs/smorl/gt_attention_3obj/seed0
     python benchmarks/smorl_results.py ~/torchrl_oc_runs/smorl [more roots ...]
 
+The runs collected before live on in ``benchmarks/results/smorl/``: pass it as a root too
+(``python benchmarks/smorl_results.py benchmarks/results/smorl ~/torchrl_oc_runs/new``) to keep
+them in ``summary.json`` on a machine that no longer has their run directories.
+
 For every run directory found (``<root>/<name>/seed<k>/`` with a ``progress.csv``) this copies
 ``progress.csv``, ``progress.png``, ``config.json``, ``command.txt`` (and ``summary.json`` of a
 finished run, ``ood.json`` of ``benchmarks/smorl_eval_ood.py`` and ``training_subgoals.json`` of
@@ -68,6 +72,13 @@ def summarize(run_dir: Path) -> dict:
     best = min((r["avg_final_distance"] for r in rows), default=None)
     return {
         "name": run_name(config),
+        "representation": config["representation"],
+        "policy": config["policy"],
+        "aggregation": config.get("aggregation", "attention")
+        if config["policy"] == "attention"
+        else None,
+        "n_objects": int(config["n_objects"]),
+        "eval_n_objects": int(config.get("eval_n_objects", 0)) or int(config["n_objects"]),
         "seed": int(config["seed"]),
         "target_env_steps": target,
         "env_steps": steps,
@@ -119,8 +130,8 @@ def main() -> None:
         config = json.loads((run / "config.json").read_text())
         dest = args.output / run_name(config) / run.name
         dest.mkdir(parents=True, exist_ok=True)
-        for name in FILES:
-            if (run / name).exists():
+        for name in FILES:  # nothing to copy for a run already collected (a root may be OUT)
+            if (run / name).exists() and run.resolve() != dest.resolve():
                 shutil.copy2(run / name, dest / name)
         summaries.append(summarize(dest))
         n = config.get("eval_n_objects", "0")

@@ -393,12 +393,15 @@ def smorl() -> list[str]:
             f"{_fmt(run['last_success_rate'])} | {run['env_steps_per_s']:.1f} | "
             f"{run['updates_per_s']:.1f} |"
         )
-    ratio = {run["name"]: run["last_ratio_to_passive"] for run in data["runs"]}
-    gt3 = ratio.get("gt_attention_3obj")
+    runs = data["runs"]
+    gt3 = _longest_run(runs, policy="attention", n_objects=3, eval_n_objects=3)
+    flat3 = _longest_run(runs, policy="flat", n_objects=3)
     verdict = (
         "no 3-object SMORL run yet"
         if gt3 is None
-        else f"{'met' if gt3 <= 0.5 else 'not met'} ({gt3:.2f})"
+        else f"{'met' if gt3['last_ratio_to_passive'] <= 0.5 else 'not met'} "
+        f"({gt3['name']}: {gt3['last_ratio_to_passive']:.2f}; flat SAC "
+        f"{_fmt(None if flat3 is None else flat3['last_ratio_to_passive'])})"
     )
     lines += [
         "",
@@ -406,7 +409,39 @@ def smorl() -> list[str]:
         f"{verdict}; the paper trains 3-4 x 10^5 env steps.",
         "",
     ]
+    two = _longest_run(runs, policy="attention", n_objects=2, eval_n_objects=2)
+    one = _longest_run(runs, policy="attention", n_objects=1, eval_n_objects=1)
+    ood = None if two is None else _load(f"smorl/{two['name']}/seed{two['seed']}/ood.json")
+    if ood is not None and "1" in ood["results"]:
+        on_one = ood["results"]["1"]
+        lines += [
+            f"Out of distribution: the 2-object policy (`{two['name']}`, checkpoint at "
+            f"{ood['checkpoint_env_steps']:,} env steps) on "
+            + ", ".join(
+                f"{n} object{'s' if n != '1' else ''}: {r['ratio_to_passive']:.2f} of passive "
+                f"(success {r['success_rate']:.2f}, {r['eval_episodes']} episodes)"
+                for n, r in sorted(ood["results"].items())
+            )
+            + (
+                ""
+                if one is None
+                else f"; the policy trained on 1 object (`{one['name']}`) ends at "
+                f"{one['last_ratio_to_passive']:.2f}. Target (as well on 1 object as one "
+                f"trained on 1): {'met' if on_one['ratio_to_passive'] <= one['last_ratio_to_passive'] + 0.1 else 'not met'}"
+                " (within 0.1)."
+            ),
+            "",
+        ]
     return lines
+
+
+def _longest_run(runs: list[dict], **match) -> dict | None:
+    """The ground-truth SMORL run (goal attention) matching ``match`` with the most updates."""
+    match = {"representation": "gt", **match}
+    if match.get("policy") == "attention":
+        match.setdefault("aggregation", "attention")
+    found = [r for r in runs if all(r.get(k) == v for k, v in match.items())]
+    return max(found, key=lambda r: r["updates"], default=None)
 
 
 def render() -> str:
