@@ -434,6 +434,71 @@ def update_anchor(example, args, n: int = 60) -> dict:
     return out
 
 
+def model_curve(example, args) -> dict:
+    """Held-out NLL of a fresh CAI model against its gradient steps, on a slice's own buffer.
+
+    Informs the question whether a cheaper model schedule could learn the same model (it does not
+    answer it: that needs the RL learning curve). The buffer of the CAI-all run of the slice
+    (``--model-curve CHECKPOINT``) holds episodes 0-199 (random warm-up) and 200-319 (policy with
+    causal exploration). A fresh model of the example (fp32, spectral variance head) trains as
+    :meth:`CAITrainer.train` does (``TransitionModelLoss`` with ``target_scale`` 50, fused Adam
+    8e-4, betas (0.9, 0.9), batches of 500 drawn uniformly with replacement) on episodes 0-199,
+    as at the schedule's first call (which takes 40,000 steps), and the mean NLL (model in eval
+    mode) is read on episodes 0-199 and on the unseen episodes 200-319 along the way.
+    """
+    import torch
+
+    from torchrl_oc.modules import GaussianTransitionModel
+    from torchrl_oc.objectives import TransitionModelLoss
+    from torchrl_oc.utils.run_dir import load_checkpoint
+
+    env = example.make_env("FetchPickAndPlace")
+    cfg = example.parse_config(["--variant", "all", "--logdir", str(args.logdir / "curve")])
+    agent = example.Agent(cfg, env)
+    env.close()
+    load_checkpoint(args.model_curve, {"replay_buffer": agent.rb})
+    torch.manual_seed(0)
+    model = GaussianTransitionModel(25, 4, 3, variance_head=cfg.cai_variance_head)
+    loss = TransitionModelLoss(model, target_scale=50.0)
+    storage = agent.rb.storage
+    data = storage[: len(storage)].select(*loss.in_keys)
+    split = cfg.warmup_episodes * cfg.max_episode_steps
+    train, held_out = data[:split], data[split:]
+    opt = torch.optim.Adam(loss.parameters(), lr=8e-4, betas=(0.9, 0.9), fused=True)
+    generator = torch.Generator().manual_seed(0)
+
+    def nll(part) -> float:
+        loss.eval()
+        with torch.no_grad():
+            value = float(loss(part)["loss_transition"])
+        loss.train()
+        return value
+
+    marks = sorted(
+        {m for m in (625, 1250, 2500, 5000, 10000, 20000, 40000) if m <= args.curve_steps}
+    )
+    curve = []
+    loss.train()
+    start = time.perf_counter()
+    for step in range(1, args.curve_steps + 1):
+        batch = train[torch.randint(split, (agent.cai.batch_size,), generator=generator)]
+        value = loss(batch)["loss_transition"]
+        opt.zero_grad(set_to_none=True)
+        value.backward()
+        opt.step()
+        if step in marks:
+            curve.append({"steps": step, "train_nll": nll(train), "held_out_nll": nll(held_out)})
+            print(curve[-1], flush=True)
+    return {
+        "checkpoint": str(args.model_curve),
+        "train_transitions": split,
+        "held_out_transitions": len(held_out),
+        "schedule_first_call_steps": int(cfg.cai_multiplier_initial * split),
+        "curve": curve,
+        "wall_s": time.perf_counter() - start,
+    }
+
+
 def run_here(args) -> dict:
     import torch
 
@@ -480,6 +545,70 @@ def summarise(runs: dict) -> dict:
     return out
 
 
+def measure_revision(args, rev: str) -> dict:
+    """Run this script on a git worktree of ``rev`` in a subprocess (its library and example)."""
+    with tempfile.TemporaryDirectory(prefix="cai_cost_") as tmp:
+        tree = Path(tmp) / "tree"
+        git("worktree", "add", "--detach", str(tree), rev)
+        try:
+            raw = Path(tmp) / "baseline.json"
+            cmd = [
+                sys.executable,
+                str(Path(__file__).resolve()),
+                "--code-root",
+                str(tree),
+                "--label",
+                "baseline",
+                "--raw-output",
+                str(raw),
+                "--logdir",
+                str(args.logdir),
+                "--episodes",
+                str(args.episodes),
+                "--project-episodes",
+                str(args.project_episodes),
+                "--train-steps-cap",
+                str(args.train_steps_cap),
+                "--variants",
+                *args.variants,
+            ]
+            if args.profile_dir:
+                cmd += ["--profile-dir", str(args.profile_dir / "baseline")]
+            if args.extra:
+                cmd += ["--extra", *args.extra]
+            env = {**os.environ, "PYTHONPATH": str(tree)}
+            subprocess.run(cmd, check=True, env=env)
+            return json.loads(raw.read_text())
+        finally:
+            git("worktree", "remove", "--force", str(tree))
+
+
+def mean_over_rounds(rounds: list[dict]) -> dict:
+    """Per revision and variant: projected s/episode by phase and in total, mean over rounds."""
+    out: dict = {"rounds": len(rounds)}
+    labels = list(dict.fromkeys(label for r in rounds for label in r["runs"]))
+    for label in labels:
+        per = [r["runs"][label] for r in rounds if label in r["runs"]]
+        row: dict = {}
+        for variant in per[0]:
+            if variant.startswith("_"):
+                continue
+            results = [p[variant] for p in per]
+            phases = results[0]["projected_per_episode_s"]
+            row[variant] = {
+                "total": sum(x["projected_per_episode_total_s"] for x in results) / len(results),
+                "by_round": [x["projected_per_episode_total_s"] for x in results],
+                "phases": {
+                    ph: sum(x["projected_per_episode_s"][ph] for x in results) / len(results)
+                    for ph in phases
+                },
+            }
+        if "her" in row and "all" in row:
+            row["all_over_her"] = row["all"]["total"] / row["her"]["total"]
+        out[label] = row
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--variants", nargs="+", default=["her", "all"])
@@ -505,8 +634,30 @@ def main() -> None:
     parser.add_argument(
         "--extra", nargs=argparse.REMAINDER, default=[], help="more example options (last)"
     )
+    parser.add_argument(
+        "--model-curve",
+        type=Path,
+        default=None,
+        help="only add the held-out NLL curve of a fresh model on this checkpoint's buffer",
+    )
+    parser.add_argument("--curve-steps", type=int, default=20000)
+    parser.add_argument(
+        "--current-first", action="store_true", help="measure this tree before the baseline"
+    )
+    parser.add_argument(
+        "--previous", type=Path, default=None, help="a result file whose rounds to keep"
+    )
     args = parser.parse_args()
     command = "python " + " ".join([os.path.relpath(__file__, ROOT), *sys.argv[1:]])
+
+    if args.model_curve is not None:  # added to the existing result file
+        import torch
+
+        torch.set_num_threads(1)
+        result = json.loads(args.output.read_text()) if args.output.exists() else {}
+        result["model_curve"] = {"command": command, **model_curve(load_example(ROOT), args)}
+        args.output.write_text(json.dumps(result, indent=1) + "\n")
+        return
 
     if args.raw_output is not None:  # a subprocess measuring one revision
         args.raw_output.write_text(json.dumps(run_here(args), indent=1))
@@ -514,54 +665,49 @@ def main() -> None:
 
     runs: dict = {}
     revisions = {}
-    if args.baseline_ref:
-        rev = git("rev-parse", args.baseline_ref)
-        with tempfile.TemporaryDirectory(prefix="cai_cost_") as tmp:
-            tree = Path(tmp) / "tree"
-            git("worktree", "add", "--detach", str(tree), rev)
-            try:
-                raw = Path(tmp) / "baseline.json"
-                cmd = [
-                    sys.executable,
-                    str(Path(__file__).resolve()),
-                    "--code-root",
-                    str(tree),
-                    "--label",
-                    "baseline",
-                    "--raw-output",
-                    str(raw),
-                    "--logdir",
-                    str(args.logdir),
-                    "--episodes",
-                    str(args.episodes),
-                    "--project-episodes",
-                    str(args.project_episodes),
-                    "--train-steps-cap",
-                    str(args.train_steps_cap),
-                    "--variants",
-                    *args.variants,
-                ]
-                if args.profile_dir:
-                    cmd += ["--profile-dir", str(args.profile_dir / "baseline")]
-                if args.extra:
-                    cmd += ["--extra", *args.extra]
-                env = {**os.environ, "PYTHONPATH": str(tree)}
-                subprocess.run(cmd, check=True, env=env)
-                runs["baseline"] = json.loads(raw.read_text())
-            finally:
-                git("worktree", "remove", "--force", str(tree))
-        revisions["baseline"] = rev
-    if args.profile_dir:
-        args.profile_dir = args.profile_dir / args.label
-    runs[args.label] = run_here(args)
-    dirty = bool(git("status", "--porcelain", "torchrl_oc", "examples", "benchmarks"))
-    revisions[args.label] = git("rev-parse", "HEAD") + (" + uncommitted changes" if dirty else "")
+    order = ["current", "baseline"] if args.current_first else ["baseline", "current"]
+    for label in order:
+        if label == "baseline" and args.baseline_ref:
+            revisions["baseline"] = git("rev-parse", args.baseline_ref)
+            runs["baseline"] = measure_revision(args, revisions["baseline"])
+        elif label == "current":
+            if args.profile_dir:
+                args.profile_dir = args.profile_dir / args.label
+            runs[args.label] = run_here(args)
+            dirty = bool(git("status", "--porcelain", "torchrl_oc", "examples", "benchmarks"))
+            revisions[args.label] = git("rev-parse", "HEAD") + (
+                " + uncommitted changes" if dirty else ""
+            )
+    date = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%S%z")
+    rounds = []
+    if args.previous is not None:  # earlier rounds of the same comparison, e.g. in the other order
+        prev = json.loads(args.previous.read_text())
+        rounds = prev.get("rounds") or [
+            {
+                "command": prev["command"],
+                "date": prev["date"],
+                "order": list(prev["runs"]),
+                "revisions": prev["revisions"],
+                "summary": prev["summary_projected_s_per_episode"],
+                "runs": prev["runs"],
+            }
+        ]
+    rounds.append(
+        {
+            "command": command,
+            "date": date,
+            "order": [args.label if label == "current" else label for label in order],
+            "revisions": revisions,
+            "summary": summarise(runs),
+            "runs": runs,
+        }
+    )
 
     import torch
 
     result = {
         "command": command,
-        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "date": date,
         "machine": {
             "platform": platform.platform(),
             "cpu_count": os.cpu_count(),
@@ -578,11 +724,11 @@ def main() -> None:
             "are means over the training episodes after the warm-up; model training and "
             "rescoring are timed per gradient step / per scored state in the slice's training "
             "calls (buffer of 10,000 and 15,000 transitions) and amortised over the schedule "
-            "of a projected_episodes run; see the module docstring"
+            "of a projected_episodes run; see the module docstring. Each round measures both "
+            "revisions one after the other; the mean is over rounds"
         ),
-        "revisions": revisions,
-        "summary_projected_s_per_episode": summarise(runs),
-        "runs": runs,
+        "summary_projected_s_per_episode": mean_over_rounds(rounds),
+        "rounds": rounds,
     }
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(result, indent=1) + "\n")
