@@ -674,7 +674,9 @@ def main() -> None:
             if args.profile_dir:
                 args.profile_dir = args.profile_dir / args.label
             runs[args.label] = run_here(args)
-            dirty = bool(git("status", "--porcelain", "torchrl_oc", "examples", "benchmarks"))
+            dirty = bool(
+                git("status", "--porcelain", "--", "torchrl_oc", "examples", "benchmarks/*.py")
+            )
             revisions[args.label] = git("rev-parse", "HEAD") + (
                 " + uncommitted changes" if dirty else ""
             )
