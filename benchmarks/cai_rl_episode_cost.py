@@ -493,7 +493,7 @@ def model_curve(example, args) -> dict:
         "checkpoint": str(args.model_curve),
         "train_transitions": split,
         "held_out_transitions": len(held_out),
-        "schedule_first_call_steps": int(cfg.cai_multiplier_initial * split),
+        "schedule_first_call_steps": agent.cai.schedule.at(cfg.warmup_episodes - 1)[1],
         "curve": curve,
         "wall_s": time.perf_counter() - start,
     }
