@@ -46,7 +46,6 @@ from tensordict.nn import TensorDictModule
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.data import LazyTensorStorage, PrioritizedSampler, RandomSampler
 from torchrl.modules import ValueOperator
-from torchrl.objectives import SoftUpdate
 from tqdm.auto import tqdm
 
 from torchrl_oc.cai import (
@@ -60,7 +59,7 @@ from torchrl_oc.cai import (
 from torchrl_oc.data import GoalReachedReward, HERReplayBuffer
 from torchrl_oc.envs import make_env
 from torchrl_oc.modules import GaussianTransitionModel, GoalConditionedMLP, RunningNormalizer
-from torchrl_oc.objectives import GoalDDPGLoss, TransitionModelLoss
+from torchrl_oc.objectives import FlatSoftUpdate, GoalDDPGLoss, TransitionModelLoss
 from torchrl_oc.utils import ProgressLog, evaluate_goal_policy
 from torchrl_oc.utils.plot import plot_runs
 from torchrl_oc.utils.run_dir import (
@@ -154,71 +153,6 @@ class Config:
     """show tqdm bars"""
 
 
-class SharedActorPassDDPGLoss(GoalDDPGLoss):
-    """:class:`~torchrl_oc.objectives.GoalDDPGLoss` with one actor pass for the actor loss and
-    the action penalty (same loss, same gradients, a quarter fewer FLOPs per DDPG update).
-
-    ``GoalDDPGLoss.loss_actor`` calls torchrl's ``DDPGLoss.loss_actor``, which does not hand back
-    the action it computes, and then runs the actor a second time (forward and backward) for
-    HER's penalty ``action_l2 * mean((pi(s) / action_scale)^2)`` (Andrychowicz et al. 2017,
-    https://arxiv.org/abs/1707.01495). Here the penalty reads the action of the one actor pass
-    whose output the critic scores. This is torchrl 0.14's ``DDPGLoss.loss_actor`` (it relies on
-    its ``_cached_detached_value_params``, ``_reduce_loss`` and ``_clear_weakrefs``) plus the
-    penalty, kept in this one place; it belongs in ``torchrl_oc.objectives.goal_ddpg``.
-    """
-
-    def loss_actor(self, tensordict):
-        if self.action_l2 == 0:
-            return super().loss_actor(tensordict)
-        weights = self._maybe_get_priority_weight(tensordict)
-        td = tensordict.select(*self.actor_in_keys, *self.value_exclusive_keys, strict=False)
-        td = td.detach()
-        with self.actor_network_params.to_module(self.actor_network, preserve_module_state=False):
-            td = self.actor_network(td)
-        action = td.get(self.actor_network.out_keys[0])
-        with self._cached_detached_value_params.to_module(
-            self.value_network, preserve_module_state=False
-        ):
-            td = self.value_network(td)
-        loss_actor = -td.get(self.tensor_keys.state_action_value).squeeze(-1)
-        loss_actor = self._reduce_loss(loss_actor, tensordict=tensordict, weights=weights)
-        penalty = self.action_l2 * (action / self.action_scale).pow(2).mean()
-        self._clear_weakrefs(
-            tensordict,
-            loss_actor,
-            "value_network_params",
-            "target_value_network_params",
-            "target_actor_network_params",
-            "actor_network_params",
-        )
-        return loss_actor + penalty, {"loss_action_l2": penalty.detach()}
-
-
-class FlatSoftUpdate(SoftUpdate):
-    """torchrl's :class:`~torchrl.objectives.SoftUpdate` with one ``torch._foreach_lerp_`` over
-    cached lists of the parameter tensors (the same in-place update, bit for bit).
-
-    torchrl 0.14's ``SoftUpdate.step`` rebuilds ``.data`` tensordicts of the source and target
-    parameters at every call before the one ``_foreach_lerp_`` per network that does the work:
-    ~3 ms per call here, against 0.2 ms for the lerp, and with ``--target-update update`` it runs
-    after every DDPG update. The lists hold the parameters' own tensors, which the optimiser and
-    ``load_state_dict`` update in place, so they stay valid.
-    """
-
-    _leaves: tuple[list[torch.Tensor], list[torch.Tensor]] | None = None
-
-    def step(self) -> None:
-        if self._leaves is None:
-            sources, targets = [], []
-            for key, params in self._sources.items():
-                target = self._targets.get(f"target_{key}")
-                for name in params.keys(True, True):
-                    sources.append(params.get(name).data)
-                    targets.append(target.get(name).data)
-            self._leaves = (targets, sources)
-        torch._foreach_lerp_(*self._leaves, 1 - self.eps)
-
-
 def parse_config(argv: list[str] | None = None) -> Config:
     return parse_dataclass(Config, argv, description=__doc__.splitlines()[0], check=check_config)
 
@@ -273,7 +207,7 @@ class Agent:
         horizon = 1.0 / (1.0 - cfg.gamma)
         # returns of a {-1, 0} reward lie in [-horizon, 0]; of the intrinsic reward in [0, 10 h]
         clip = (0.0, 10.0 * horizon) if cfg.variant == "intrinsic" else (-horizon, 0.0)
-        self.loss = SharedActorPassDDPGLoss(
+        self.loss = GoalDDPGLoss(
             self.actor,
             critic,
             action_l2=cfg.action_l2,

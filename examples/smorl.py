@@ -53,7 +53,7 @@ from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.data import LazyTensorStorage
 from torchrl.envs import ExplorationType, FlattenObservation, TransformedEnv, set_exploration_type
 from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
-from torchrl.objectives import SACLoss, SoftUpdate
+from torchrl.objectives import SACLoss
 from tqdm.auto import tqdm
 
 from torchrl_oc.data import HERReplayBuffer
@@ -65,6 +65,7 @@ from torchrl_oc.modules import (
     make_slot_goal_sac_actor,
     normal_param_extractor,
 )
+from torchrl_oc.objectives import FlatSoftUpdate
 from torchrl_oc.smorl import (
     GoalSpaceDensity,
     MatchingReward,
@@ -442,7 +443,7 @@ class Agent:
             action_spec=action_spec,
         )
         self.loss.make_value_estimator(gamma=cfg.gamma)
-        self.target_updater = SoftUpdate(self.loss, tau=cfg.tau)
+        self.target_updater = FlatSoftUpdate(self.loss, tau=cfg.tau)
         self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=cfg.lr, fused=True)
         # goals of the training envs: seeded in the main process (workers use their global RNG)
         self.goal_generator = torch.Generator() if cfg.num_workers == 1 else None

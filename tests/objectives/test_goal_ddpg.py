@@ -107,3 +107,33 @@ def test_bad_arguments():
         loss.make_value_estimator(ValueEstimators.TDLambda, gamma=0.9, lmbda=0.9)
     with pytest.raises(ValueError, match="low < high"):
         ClippedTD0Estimator(clip=(0.0, -1.0), gamma=0.9, value_network=critic)
+
+
+def test_actor_loss_takes_one_actor_pass_with_torchrls_loss_and_gradients():
+    """The penalty reads the action of torchrl's actor-loss pass: same loss, same gradients."""
+    actor, critic, obs_norm = _nets()
+    obs_norm.update(torch.randn(200, 5) * 4 + 2)
+    loss = GoalDDPGLoss(actor, critic, action_l2=1.5, action_scale=2.0, delay_actor=True)
+    loss.make_value_estimator(gamma=0.98)
+    batch = _batch()
+    calls = []
+    actor.register_forward_hook(lambda *_: calls.append(1))
+
+    def grads(value):
+        params = [p for p in loss.actor_network_params.values(True, True) if p.requires_grad]
+        return torch.cat([g.flatten() for g in torch.autograd.grad(value, params)])
+
+    ours, metadata = loss.loss_actor(batch.clone())
+    assert len(calls) == 1
+    calls.clear()
+    # the reference: torchrl's actor loss, then the penalty from a second actor pass
+    stock, _ = DDPGLoss.loss_actor(loss, batch.clone())
+    td = batch.clone().select(*loss.actor_in_keys).detach()
+    with loss.actor_network_params.to_module(actor, preserve_module_state=False):
+        action = actor(td)["action"]
+    penalty = 1.5 * (action / 2.0).pow(2).mean()
+    assert len(calls) == 2
+    torch.testing.assert_close(metadata["loss_action_l2"], penalty.detach())
+    assert float(penalty.detach()) > 0
+    torch.testing.assert_close(ours, stock + penalty)
+    torch.testing.assert_close(grads(ours), grads(stock + penalty), rtol=1e-5, atol=1e-7)

@@ -4,6 +4,7 @@ from torchrl_oc.objectives.combined import CombinedLoss
 from torchrl_oc.objectives.feature_reconstruction import FeatureReconstructionLoss
 from torchrl_oc.objectives.goal_ddpg import ClippedTD0Estimator, GoalDDPGLoss
 from torchrl_oc.objectives.pixel_reconstruction import PixelReconstructionLoss
+from torchrl_oc.objectives.soft_update import FlatSoftUpdate
 from torchrl_oc.objectives.temporal_similarity import (
     TemporalSimilarityLoss,
     temporal_similarity_targets,
@@ -14,6 +15,7 @@ __all__ = [
     "ClippedTD0Estimator",
     "CombinedLoss",
     "FeatureReconstructionLoss",
+    "FlatSoftUpdate",
     "GoalDDPGLoss",
     "PixelReconstructionLoss",
     "TemporalSimilarityLoss",

@@ -153,15 +153,36 @@ class GoalDDPGLoss(DDPGLoss):
         return super().forward(tensordict)
 
     def loss_actor(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
-        loss_actor, metadata = super().loss_actor(tensordict)
-        if self.action_l2 > 0:
-            td = tensordict.select(*self.actor_in_keys, strict=False).detach()
-            with self.actor_network_params.to_module(
-                self.actor_network, preserve_module_state=False
-            ):
-                td = self.actor_network(td)
-            action = td.get(self.actor_network.out_keys[0]) / self.action_scale
-            penalty = self.action_l2 * action.pow(2).mean()
-            loss_actor = loss_actor + penalty
-            metadata["loss_action_l2"] = penalty.detach()
-        return loss_actor, metadata
+        """``-Q(s, pi(s))`` (torchrl's) plus the action penalty, from one actor pass.
+
+        torchrl 0.14's ``DDPGLoss.loss_actor`` does not hand back the action it computes, so
+        adding the penalty on top of it would run the actor a second time (forward and
+        backward). This is that method (its ``_cached_detached_value_params``,
+        ``_reduce_loss`` and ``_clear_weakrefs``, kept in this one place) with the penalty read
+        from the same action: the same loss and gradients with a quarter fewer network passes
+        per update (``tests/objectives/test_goal_ddpg.py`` compares them).
+        """
+        if self.action_l2 == 0:
+            return super().loss_actor(tensordict)
+        weights = self._maybe_get_priority_weight(tensordict)
+        td = tensordict.select(*self.actor_in_keys, *self.value_exclusive_keys, strict=False)
+        td = td.detach()
+        with self.actor_network_params.to_module(self.actor_network, preserve_module_state=False):
+            td = self.actor_network(td)
+        action = td.get(self.actor_network.out_keys[0])
+        with self._cached_detached_value_params.to_module(
+            self.value_network, preserve_module_state=False
+        ):
+            td = self.value_network(td)
+        loss_actor = -td.get(self.tensor_keys.state_action_value).squeeze(-1)
+        loss_actor = self._reduce_loss(loss_actor, tensordict=tensordict, weights=weights)
+        penalty = self.action_l2 * (action / self.action_scale).pow(2).mean()
+        self._clear_weakrefs(
+            tensordict,
+            loss_actor,
+            "value_network_params",
+            "target_value_network_params",
+            "target_actor_network_params",
+            "actor_network_params",
+        )
+        return loss_actor + penalty, {"loss_action_l2": penalty.detach()}
