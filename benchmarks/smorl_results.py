@@ -119,6 +119,11 @@ def main() -> None:
     if not runs:
         sys.exit(f"No runs (<name>/seed<k>/progress.csv) under {args.roots}.")
     names = [(run_name(json.loads((r / "config.json").read_text())), r.name) for r in runs]
+    # a run found both where it ran and as its copy in the output: collect it from where it ran
+    copies = {(args.output / n / seed).resolve() for n, seed in names}
+    sources = {n for n, r in zip(names, runs) if r.resolve() not in copies}
+    keep = [(n, r) for n, r in zip(names, runs) if r.resolve() not in copies or n not in sources]
+    names, runs = [n for n, _ in keep], [r for _, r in keep]
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:
         sys.exit(f"Several runs would be copied to the same folder: {twice}; collect one of each.")
