@@ -23,7 +23,9 @@ https://arxiv.org/abs/2209.14860: its patch masks upsampled bilinearly to the im
   random policy seldom pushes a puck, and a static puck is re-identified even by fixed blocks),
   and ``what_reid`` with the nearest slot taken among the slots the transform reports
   ``present`` only (``what_reid_present``: SMORL's matching reward never matches an absent
-  slot; the target is checked on this one);
+  slot; the target is checked on this one). ``what`` is the transform's default (each pixel
+  for its argmax slot); ``what_reid_soft_masks`` and ``what_reid_present_soft_masks`` give
+  the same with ``what`` from the soft masks (``what_masks="soft"``);
 - ``mask_max_mean``: the mean over pixels of the largest slot mask (1 for one-hot masks,
   1 / K for masks that do not decide between the K slots);
 - the same image metrics for initial-slot seeds 0-4 (``init_seeds``; the transform's default
@@ -119,15 +121,19 @@ MODEL_KEYS = {
 SEED_METRICS = ("fg_ari", "mbo", "video_fg_ari", "where_error_px", "what_reid_present")
 
 
-def where_and_what(masks: torch.Tensor, images: torch.Tensor, seg: torch.Tensor, n: torch.Tensor):
+def where_and_what(
+    masks: torch.Tensor, images: torch.Tensor, seg: torch.Tensor, n: torch.Tensor, hard=True
+):
     """``where`` error (px) per visible puck and ``what`` re-identification over frame pairs.
 
     Args:
         masks: ``[E, T, K, H, W]``; images ``[E, T, 3, H, W]``; seg ``[E, T, H, W]``; n ``[E]``.
+        hard: ``what`` as the transform computes it by default (``slot_what(..., hard=True)``)
+            or from the soft masks.
     """
     e, t, k, h, w = masks.shape
     where = slot_where(masks)[..., :2]  # [E, T, K, 2] = (x, y) in [-1, 1]
-    what = slot_what(masks, images)  # [E, T, K, 3]
+    what = slot_what(masks, images, hard=hard)  # [E, T, K, 3]
     hard = torch.nn.functional.one_hot(masks.argmax(2), k).movedim(-1, 2).bool()
     where_hard = slot_where(hard.float())[..., :2]
     ys = (torch.arange(h) + 0.5) / h * 2 - 1
@@ -198,6 +204,9 @@ def scores(image_masks, video_masks, images, seg, n) -> dict:
         "mask_max_mean": float(image_masks.max(-3).values.mean()),
     }
     out.update(where_and_what(video_masks, images, seg, n))
+    soft = where_and_what(video_masks, images, seg, n, hard=False)
+    out["what_reid_soft_masks"] = soft["what_reid"]
+    out["what_reid_present_soft_masks"] = soft["what_reid_present"]
     by_n = {}
     for count in sorted(set(n.tolist())):
         sel = n == count

@@ -108,7 +108,7 @@ COLUMNS = (
 #: the SAC statistics logged with each evaluation: means over the updates of the last iteration
 LOSS_STATS = ("loss_actor", "loss_q", "alpha", "entropy")
 # options that may differ between a run and its resumption
-RESUMABLE = {"steps", "resume", "checkpoint_every", "num_workers", "progress"}
+RESUMABLE = {"steps", "resume", "checkpoint_every", "num_workers", "progress", "compile"}
 
 
 #: what the replay buffer does not keep: the images and the slot masks the slot encoder wrote
@@ -221,6 +221,9 @@ class Config:
     """a sub-goal is solved within this distance (metres)"""
     threads: int = 1
     """torch intra-op threads"""
+    compile: bool = False
+    """torch.compile the SAC loss forward (about 2 minutes to compile; see
+    benchmarks/results/smorl_update_speed_compile.json for its speed and numerics)"""
     progress: bool = True
     """show a tqdm bar"""
 
@@ -445,6 +448,12 @@ class Agent:
         self.loss.make_value_estimator(gamma=cfg.gamma)
         self.target_updater = FlatSoftUpdate(self.loss, tau=cfg.tau)
         self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=cfg.lr, fused=True)
+        self._loss_terms = self.loss_terms
+        if cfg.compile:
+            # inductor draws its own random numbers unless told otherwise; this keeps eager's
+            # RNG stream (the actor's samples), so seeds and --resume mean the same as eager
+            torch._inductor.config.fallback_random = True
+            self._loss_terms = torch.compile(self.loss_terms)
         # goals of the training envs: seeded in the main process (workers use their global RNG)
         self.goal_generator = torch.Generator() if cfg.num_workers == 1 else None
 
@@ -452,17 +461,22 @@ class Agent:
         """``n`` SAC updates on relabelled batches, each followed by a soft target update."""
         stats = torch.zeros(4)
         for _ in range(n):
-            out = self.loss(self.rb.sample())
-            loss = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
+            loss, terms = self._loss_terms(self.rb.sample())
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
             self.optimizer.step()
             self.target_updater.step()
-            stats += torch.stack(
-                [out["loss_actor"], out["loss_qvalue"], out["alpha"], out["entropy"]]
-            ).detach()
+            stats += terms
         stats /= max(n, 1)
         return dict(zip(LOSS_STATS, stats.tolist()))
+
+    def loss_terms(self, batch) -> tuple[torch.Tensor, torch.Tensor]:
+        """The summed SAC loss of a batch and its detached ``LOSS_STATS`` (compiled under
+        ``--compile``)."""
+        out = self.loss(batch)
+        loss = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
+        terms = [out["loss_actor"], out["loss_qvalue"], out["alpha"], out["entropy"]]
+        return loss, torch.stack(terms).detach()
 
     def state_dict(self) -> dict:
         return {

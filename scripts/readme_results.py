@@ -391,7 +391,7 @@ def smorl() -> list[str]:
             f"{_fmt(run['last_passive_distance'], '.3f')} = "
             f"{_fmt(run['last_ratio_to_passive'])} | {per_eval} | "
             f"{_fmt(run['last_success_rate'])} | {run['env_steps_per_s']:.1f} | "
-            f"{run['updates_per_s']:.1f} |"
+            f"{run['updates_per_s']:.1f}{' (compiled)' if run.get('compiled') else ''} |"
         )
     runs = data["runs"]
     gt3 = _longest_run(runs, policy="attention", n_objects=3, eval_n_objects=3)
@@ -435,6 +435,30 @@ def smorl() -> list[str]:
     return lines
 
 
+def smorl_compile() -> list[str]:
+    data = _load("smorl_update_speed_compile.json")
+    if data is None:
+        return _missing("smorl_update_speed_compile.json")
+    parts = []
+    for row in data["results"]:
+        later = row["rounds"][1:] or row["rounds"]
+        eager = sum(r["eager_update_ms"] for r in later) / len(later)
+        compiled = sum(r["compiled_update_ms"] for r in later) / len(later)
+        parts.append(
+            f"{row['policy']} {eager:.1f} -> {compiled:.1f} ms ({row['speedup']:.2f}x; compiling "
+            f"took {row['compile_s']:.0f} s; loss terms within {row['max_rel_diff_loss_terms']:.1e}"
+            f" relative, gradients within {row['max_rel_diff_grad_norm']:.1e} of their norm)"
+        )
+    return [
+        f"**SMORL `--compile`** (`torch.compile` of the SAC loss forward; one update at batch "
+        f"{data['results'][0]['batch_size']}, {data['n_objects']} objects, eager and compiled "
+        f"alternated, one other job on the 2 cores), `{data['command']}`: "
+        + "; ".join(parts)
+        + ".",
+        "",
+    ]
+
+
 def _longest_run(runs: list[dict], **match) -> dict | None:
     """The ground-truth SMORL run (goal attention) matching ``match`` with the most updates."""
     match = {"representation": "gt", **match}
@@ -456,6 +480,7 @@ def render() -> str:
         cai_rl,
         object_discovery,
         smorl,
+        smorl_compile,
         env_throughput,
     ):
         lines += section()

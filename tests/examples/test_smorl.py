@@ -162,3 +162,19 @@ def test_smoke_run_with_a_slot_encoder(tmp_path):
     stored = {p.name for p in (logdir / "checkpoint" / "replay_buffer").rglob("*")}
     assert "where" in stored or "where.memmap" in stored
     assert not {"pixels", "pixels.memmap", "mask", "mask.memmap"} & stored
+
+
+@pytest.mark.slow  # inductor compiles C++ for the CPU: 1-2 min on the shared 2 cores
+def test_compiled_loss_trains_like_eager(tmp_path):
+    """``--compile`` keeps eager's RNG stream: the same run gives the same networks (float noise)."""
+    states = []
+    for flag in ("--no-compile", "--compile"):
+        logdir = tmp_path / flag
+        example.main(
+            [*SMALL, "--policy", "attention", "--steps", "80", flag, "--logdir", str(logdir)]
+        )
+        states.append(_final_state(logdir)[0])
+    eager, compiled = states
+    assert eager.keys() == compiled.keys()
+    for key in eager:
+        torch.testing.assert_close(compiled[key], eager[key], rtol=1e-4, atol=1e-5, msg=key)

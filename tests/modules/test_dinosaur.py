@@ -98,6 +98,6 @@ def test_in_the_slot_encoder_transform(tmp_path, frames):
     assert slots.batch_size == (8, 4) and slots["mask"].shape == (8, 4, 4, 4)  # patch grid
     torch.testing.assert_close(slots["mask"].sum(1), torch.ones(8, 4, 4))
     pixels = frames.permute(0, 3, 1, 2).float() / 255
-    torch.testing.assert_close(slots["what"], slot_what(slots["mask"], pixels))
+    torch.testing.assert_close(slots["what"], slot_what(slots["mask"], pixels, hard=True))
     with pytest.raises(ValueError, match="holds a Dinosaur but architecture='SlotAutoencoder'"):
         SlotEncoderTransform.from_checkpoint(path, architecture="SlotAutoencoder")

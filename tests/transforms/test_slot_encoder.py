@@ -124,7 +124,9 @@ class TestAlone:
         torch.testing.assert_close(out["embedding"], reference.slots)
         torch.testing.assert_close(out["mask"], reference.masks)
         torch.testing.assert_close(out["where"], slot_where(reference.masks))
-        torch.testing.assert_close(out["what"], slot_what(reference.masks, pixels))
+        torch.testing.assert_close(out["what"], slot_what(reference.masks, pixels, hard=True))
+        soft = SlotEncoderTransform(model, what_masks="soft").encode(frames)["what"]
+        torch.testing.assert_close(soft, slot_what(reference.masks, pixels))
         area = reference.masks.mean((-2, -1))
         assert torch.equal(out["present"], area >= transform.present_threshold)
         # a threshold above every slot's area marks them all absent
@@ -140,7 +142,7 @@ class TestAlone:
         reference = model(pixels, transform._initial_slots(6))
         torch.testing.assert_close(out["mask"], reference.attention)
         torch.testing.assert_close(out["embedding"], reference.slots)
-        torch.testing.assert_close(out["what"], slot_what(reference.attention, pixels))
+        torch.testing.assert_close(out["what"], slot_what(reference.attention, pixels, hard=True))
         env = TransformedEnv(_env(), SlotEncoderTransform(model, mask_source="attention"))
         check_env_specs(env, seed=0)
         assert env.observation_spec["slots", "mask"].shape == (K, 8, 8)
@@ -215,6 +217,28 @@ class TestSlotGeometry:
         coarse = torch.rand(2, 5, 4, 4, generator=g)
         pooled = pixels.reshape(2, 3, 4, 2, 4, 2).mean((3, 5))
         torch.testing.assert_close(slot_what(coarse, pixels), slot_what(coarse, pooled))
+
+    def test_hard_what_counts_each_pixel_for_its_argmax_slot(self):
+        g = torch.Generator().manual_seed(0)
+        pixels = torch.rand(2, 3, 8, 8, generator=g)
+        masks = torch.rand(2, 5, 8, 8, generator=g)
+        masks[:, 4] = 0.0  # slot 4 is largest nowhere
+        masks[:, 4, 0, 0] = 1e-3
+        masks = masks / masks.sum(1, keepdim=True)
+        winner = masks.argmax(1, keepdim=True) == torch.arange(5)[:, None, None]
+        weights = torch.where(winner, masks, 0.0)
+        expected = (weights[:, :, None] * pixels[:, None]).sum((-2, -1)) / weights.sum((-2, -1))[
+            ..., None
+        ]
+        hard = slot_what(masks, pixels, hard=True)
+        torch.testing.assert_close(hard[:, :4], expected[:, :4])
+        # ... and a slot that wins no pixel keeps its soft mean, not a division by zero
+        torch.testing.assert_close(hard[:, 4], slot_what(masks, pixels)[:, 4])
+        assert not torch.allclose(hard[:, :4], slot_what(masks, pixels)[:, :4])
+
+    def test_bad_what_masks(self):
+        with pytest.raises(ValueError, match="what_masks must be 'hard' or 'soft'"):
+            SlotEncoderTransform(_model(), what_masks="argmax")
 
     def test_what_of_a_moved_object_is_unchanged(self):
         pixels = torch.zeros(2, 3, 16, 16)
@@ -310,8 +334,12 @@ class TestEnv:
             assert td["next", "done"].any() and not td["next", "done"].all()
             _check_slots(td["next", "slots"], (2, 5))
             for key in ("embedding", "mask", "where", "what", "present"):
-                torch.testing.assert_close(td["next", "outer_slots", key], td["next", "slots", key])
-                torch.testing.assert_close(td["outer_slots", key], td["slots", key])
+                # batched and unbatched float sums differ in the last bits; hard ``what``
+                # (each pixel for its argmax slot) turns that into a flipped pixel at near-ties
+                tol = {"atol": 1e-2, "rtol": 0} if key == "what" else {}
+                outer, inner = td["next", "outer_slots", key], td["next", "slots", key]
+                torch.testing.assert_close(outer, inner, **tol)
+                torch.testing.assert_close(td["outer_slots", key], td["slots", key], **tol)
             # recurrence ran inside the workers: each step starts from the previous slots
             ref = SlotEncoderTransform.from_checkpoint(checkpoint)
             expected = ref.encode(td["next", "pixels"][:, 1], td["slots", "embedding"][:, 1])
@@ -523,8 +551,10 @@ def test_compiled_grouping_matches_eager_and_pickles(frames):
     td = TensorDict(pixels=frames[:2], batch_size=[2])
     a, b = compiled(td.clone())["slots"], eager(td.clone())["slots"]
     assert compiled._compiled_group is not None
-    for key in ("embedding", "mask", "where", "what"):
+    for key in ("embedding", "mask", "where"):
         torch.testing.assert_close(a[key], b[key], atol=1e-4, rtol=1e-4)
+    # hard `what` turns float noise into a flipped pixel at a near-tie of two masks
+    torch.testing.assert_close(a["what"], b["what"], atol=1e-2, rtol=0)
     assert (a["present"] == b["present"]).all()
     copy = pickle.loads(pickle.dumps(compiled))
     assert copy.compile and copy._compiled_group is None  # compiles again when used

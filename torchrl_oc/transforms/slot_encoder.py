@@ -14,8 +14,8 @@ key               shape, dtype          content
 ``mask``          [*B, K, h, w] float32 the model's soft masks, summing to one over K
 ``where``         [*B, K, 4] float32    mask centroid ``(x, y)`` and spread ``(sx, sy)`` in
                                         image coordinates (see :func:`slot_where`)
-``what``          [*B, K, C] float32    mask-weighted mean colour of the input pixels
-                                        (see :func:`slot_what`)
+``what``          [*B, K, C] float32    mask-weighted mean colour of the input pixels,
+                                        each pixel for its argmax slot (:func:`slot_what`)
 ``present``       [*B, K] bool          mask area (fraction of the image) >= a threshold
 ================  ====================  ====================================================
 
@@ -87,14 +87,26 @@ def slot_where(masks: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
     return where.clamp(-1.0, 1.0)
 
 
-def slot_what(masks: torch.Tensor, pixels: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
+def slot_what(
+    masks: torch.Tensor, pixels: torch.Tensor, eps: float = 1e-8, *, hard: bool = False
+) -> torch.Tensor:
     """Mask-weighted mean colour ``sum_hw mask * pixels / sum_hw mask`` of each slot.
+
+    With ``hard=True`` each pixel counts only for the slot whose mask is largest there (weighted
+    by that mask): the small mask values a slot spreads over the rest of the image no longer mix
+    other objects' colours into its mean. On the committed pixel encoder this raises the
+    re-identification of ``benchmarks/object_discovery.py`` (``what_reid_present``, against
+    ``what_reid_present_soft_masks``). A slot that is largest nowhere keeps its soft mean.
 
     Args:
         masks (torch.Tensor): ``[*B, K, h, w]`` non-negative masks.
         pixels (torch.Tensor): ``[*B, C, H, W]`` float image, channels first. When ``(H, W)``
             differs from ``(h, w)`` the image is area-averaged to the mask's grid first.
         eps (float): added to each mask's total. Defaults to 1e-8.
+
+    Keyword Args:
+        hard (bool): weight each pixel for its argmax slot only (see above). Defaults to
+            ``False``.
 
     Returns:
         torch.Tensor: ``[*B, K, C]``; in ``[0, 1]`` for pixels in ``[0, 1]``.
@@ -107,6 +119,9 @@ def slot_what(masks: torch.Tensor, pixels: torch.Tensor, eps: float = 1e-8) -> t
         >>> slot_what(masks, pixels)
         tensor([[1., 0., 0.],
                 [0., 0., 0.]])
+        >>> soft = torch.stack([0.9 * pixels[0] + 0.1, 0.9 * (1 - pixels[0])])  # slot 0 bleeds
+        >>> slot_what(soft, pixels)[0, 0].item() < 1, slot_what(soft, pixels, hard=True)[0, 0].item()
+        (True, 1.0)
     """
     if masks.ndim < 3 or pixels.ndim != masks.ndim or pixels.shape[:-3] != masks.shape[:-3]:
         raise ValueError(
@@ -118,6 +133,13 @@ def slot_what(masks: torch.Tensor, pixels: torch.Tensor, eps: float = 1e-8) -> t
         c, hh, ww = pixels.shape[-3:]
         pixels = F.adaptive_avg_pool2d(pixels.reshape(-1, c, hh, ww), (h, w))
         pixels = pixels.reshape(*batch, c, h, w)
+    if hard:
+        k = masks.shape[-3]
+        winner = F.one_hot(masks.argmax(-3), k).movedim(-1, -3).to(masks.dtype)
+        masks_hard = masks * winner
+        # a slot that is largest nowhere keeps its soft mask
+        nowhere = masks_hard.sum((-2, -1), keepdim=True) <= eps
+        masks = torch.where(nowhere, masks, masks_hard)
     total = torch.einsum("...khw,...chw->...kc", masks, pixels.to(masks.dtype))
     return total / (masks.sum((-2, -1)).unsqueeze(-1) + eps)
 
@@ -192,6 +214,10 @@ class SlotEncoderTransform(Transform):
             method or, like :class:`~torchrl_oc.modules.SlotAutoencoder`, an ``encoder`` with
             ``output_size`` (much faster: the decoder dominates the cost of a pixel model), and
             otherwise reads ``.attention`` of the model's output.
+        what_masks (str): ``"hard"`` (default): ``what`` weights each pixel for the slot whose
+            mask is largest there (``slot_what(..., hard=True)``); ``"soft"``: by every slot's
+            soft mask (lower re-identification: a slot's small mask values elsewhere mix in
+            other objects' colours; see :func:`slot_what`).
         present_threshold (float): a slot is ``present`` when its mask covers at least this
             fraction of the image (the mean of its mask). Defaults to 0.002 (8 pixels of 64x64;
             a 0.035 m puck of ``MultiObjectRearrange`` covers 0.007).
@@ -247,6 +273,7 @@ class SlotEncoderTransform(Transform):
         seed: int = 0,
         channels_last: bool | None = None,
         mask_source: Literal["decoder", "attention"] = "decoder",
+        what_masks: Literal["hard", "soft"] = "hard",
         present_threshold: float = 0.002,
         frozen: bool = True,
         check_range: bool = True,
@@ -281,6 +308,8 @@ class SlotEncoderTransform(Transform):
             raise ValueError(f"init must be 'fixed' or 'random', got {init!r}.")
         if mask_source not in ("decoder", "attention"):
             raise ValueError(f"mask_source must be 'decoder' or 'attention', got {mask_source!r}.")
+        if what_masks not in ("hard", "soft"):
+            raise ValueError(f"what_masks must be 'hard' or 'soft', got {what_masks!r}.")
         if channels_last not in (None, True, False):
             raise ValueError(f"channels_last must be None, True or False, got {channels_last!r}.")
         if not (isinstance(present_threshold, (int, float)) and 0 <= present_threshold <= 1):
@@ -299,6 +328,7 @@ class SlotEncoderTransform(Transform):
         self.seed = int(seed)
         self.channels_last = channels_last
         self.mask_source = mask_source
+        self.what_masks = what_masks
         self.present_threshold = float(present_threshold)
         self.frozen = bool(frozen)
         self.check_range = bool(check_range)
@@ -498,7 +528,9 @@ class SlotEncoderTransform(Transform):
                     "embedding": slots.reshape(*batch, k, slots.shape[-1]),
                     "mask": masks.reshape(*batch, k, *masks.shape[-2:]),
                     "where": slot_where(masks).reshape(*batch, k, 4),
-                    "what": slot_what(masks, x).clamp(0.0, 1.0).reshape(*batch, k, c),
+                    "what": slot_what(masks, x, hard=self.what_masks == "hard")
+                    .clamp(0.0, 1.0)
+                    .reshape(*batch, k, c),
                     "present": present.reshape(*batch, k),
                 },
                 batch_size=[*batch, k],

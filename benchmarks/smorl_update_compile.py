@@ -1,0 +1,147 @@
+"""``examples/smorl.py --compile``: speed and numerics of the compiled SAC loss against eager.
+
+The SMORL runs here are bounded by SAC updates (``benchmarks/smorl_update_speed.py``), and at
+batch 256 an update is mostly per-op overhead of torchrl's ``SACLoss`` (the vmapped twin critics,
+the functional parameter swaps), so ``--compile`` wraps the loss forward in ``torch.compile``.
+This script builds the agent of ``examples/smorl.py`` for each policy, fills its buffer with real
+``MultiObjectRearrange`` transitions, and then:
+
+- **numerics**: on the same batch and the same parameters, the loss terms (actor, critic, alpha,
+  entropy) and the parameter gradients of the eager and the compiled loss: the largest relative
+  difference of a loss term, the largest absolute difference of a gradient entry, and the norm
+  of the gradient difference over the gradient's norm (all parameters). The actor's sampled
+  actions use the global RNG, so both are given the same seed (``--compile`` keeps eager's RNG
+  stream, ``torch._inductor.config.fallback_random``);
+- **speed**: the full update (sample + loss + backward + Adam + target update), eager and compiled
+  alternated in ``--rounds`` rounds of ``--repeats`` updates, with the load average seen (the 2
+  cores are shared; compare the two columns of one round, not figures across files);
+- the compile time (the first calls, recompilations included).
+
+Usage::
+
+    python benchmarks/smorl_update_compile.py --n-objects 3 --batch-size 256
+
+Writes ``benchmarks/results/smorl_update_speed_compile.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import os
+import platform
+import sys
+import time
+from functools import partial
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "benchmarks" / "results" / "smorl_update_speed_compile.json"
+_spec = importlib.util.spec_from_file_location(
+    "smorl_update_speed", ROOT / "benchmarks" / "smorl_update_speed.py"
+)
+speed = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(speed)
+example = speed.example
+
+
+def grads(agent, fn, batch, seed: int) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """Loss terms and parameter gradients of ``fn`` on ``batch``, the actor's noise seeded."""
+    agent.optimizer.zero_grad(set_to_none=True)
+    torch.manual_seed(seed)
+    loss, terms = fn(batch)
+    loss.backward()
+    out = [p.grad.clone() for p in agent.loss.parameters() if p.grad is not None]
+    agent.optimizer.zero_grad(set_to_none=True)
+    return terms, out
+
+
+def numerics(agent, checks: int) -> dict:
+    worst_abs, worst_rel, worst_term = 0.0, 0.0, 0.0
+    for i in range(checks):
+        batch = agent.rb.sample()
+        t_e, g_e = grads(agent, agent.loss_terms, batch, seed=i)
+        t_c, g_c = grads(agent, agent._loss_terms, batch, seed=i)
+        worst_term = max(worst_term, ((t_e - t_c).abs() / t_e.abs().clamp_min(1e-6)).max().item())
+        flat_e = torch.cat([g.flatten() for g in g_e])
+        flat_c = torch.cat([g.flatten() for g in g_c])
+        worst_abs = max(worst_abs, (flat_e - flat_c).abs().max().item())
+        worst_rel = max(worst_rel, ((flat_e - flat_c).norm() / flat_e.norm()).item())
+    return {
+        "checks": checks,
+        "max_rel_diff_loss_terms": worst_term,
+        "max_abs_diff_grad": worst_abs,
+        "max_rel_diff_grad_norm": worst_rel,
+    }
+
+
+def update_with(agent, fn) -> None:
+    loss, _ = fn(agent.rb.sample())
+    agent.optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    agent.optimizer.step()
+    agent.target_updater.step()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n-objects", type=int, default=3)
+    parser.add_argument("--batch-size", type=int, default=256)
+    parser.add_argument("--policies", nargs="+", default=["attention", "flat"])
+    parser.add_argument("--fill-steps", type=int, default=1000)
+    parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--checks", type=int, default=3)
+    parser.add_argument("--output", type=Path, default=OUT)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    results = []
+    for policy in args.policies:
+        argv = ["--policy", policy, "--n-objects", str(args.n_objects), "--pretrain-steps", "500"]
+        cfg = example.parse_config([*argv, "--batch-size", str(args.batch_size), "--compile"])
+        agent = example.Agent(cfg, example.pretrain_data(cfg))
+        speed.fill(agent, cfg, args.fill_steps)
+        t0 = time.perf_counter()
+        for _ in range(3):
+            update_with(agent, agent._loss_terms)
+        compile_s = time.perf_counter() - t0
+        row = {"policy": policy, "batch_size": args.batch_size, "compile_s": round(compile_s, 1)}
+        row.update(numerics(agent, args.checks))
+        rounds = []
+        for _ in range(args.rounds):
+            eager = speed.timed(partial(update_with, agent, agent.loss_terms), args.repeats)
+            compiled = speed.timed(partial(update_with, agent, agent._loss_terms), args.repeats)
+            rounds.append(
+                {
+                    "eager_update_ms": round(eager, 2),
+                    "compiled_update_ms": round(compiled, 2),
+                    "load_avg_1min": round(os.getloadavg()[0], 2),
+                }
+            )
+        row["rounds"] = rounds
+        # the first round may still recompile; the speed-up is taken over the later ones
+        later = rounds[1:] or rounds
+        row["speedup"] = round(
+            sum(r["eager_update_ms"] for r in later) / sum(r["compiled_update_ms"] for r in later),
+            2,
+        )
+        print(json.dumps(row), flush=True)
+        results.append(row)
+    out = {
+        "command": "python benchmarks/smorl_update_compile.py " + " ".join(sys.argv[1:]),
+        "machine": {"cpu_count": os.cpu_count(), "threads": 1, "python": platform.python_version()},
+        "torch": torch.__version__,
+        "n_objects": args.n_objects,
+        "note": "2 shared cores, one other job running (load_avg_1min); update = buffer sample "
+        "+ relabel + SACLoss forward/backward + Adam + FlatSoftUpdate",
+        "results": results,
+    }
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.write_text(json.dumps(out, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
