@@ -134,9 +134,9 @@ def slot_what(
         pixels = F.adaptive_avg_pool2d(pixels.reshape(-1, c, hh, ww), (h, w))
         pixels = pixels.reshape(*batch, c, h, w)
     if hard:
-        k = masks.shape[-3]
-        winner = F.one_hot(masks.argmax(-3), k).movedim(-1, -3).to(masks.dtype)
-        masks_hard = masks * winner
+        # the largest mask at each pixel (an exact tie counts for each tied slot); 30x faster
+        # than one_hot(argmax) here
+        masks_hard = masks * (masks == masks.amax(-3, keepdim=True))
         # a slot that is largest nowhere keeps its soft mask
         nowhere = masks_hard.sum((-2, -1), keepdim=True) <= eps
         masks = torch.where(nowhere, masks, masks_hard)
