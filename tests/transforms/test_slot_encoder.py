@@ -232,8 +232,8 @@ class TestSlotGeometry:
         ]
         hard = slot_what(masks, pixels, hard=True)
         torch.testing.assert_close(hard[:, :4], expected[:, :4])
-        # ... and a slot that wins no pixel keeps its soft mean, not a division by zero
-        torch.testing.assert_close(hard[:, 4], slot_what(masks, pixels)[:, 4])
+        # ... and a slot that wins no pixel depicts nothing: 0, not a division by zero
+        torch.testing.assert_close(hard[:, 4], torch.zeros(2, 3))
         assert not torch.allclose(hard[:, :4], slot_what(masks, pixels)[:, :4])
 
     def test_bad_what_masks(self):

@@ -96,7 +96,9 @@ def slot_what(
     by that mask): the small mask values a slot spreads over the rest of the image no longer mix
     other objects' colours into its mean. On the committed pixel encoder this raises the
     re-identification of ``benchmarks/object_discovery.py`` (``what_reid_present``, against
-    ``what_reid_present_soft_masks``). A slot that is largest nowhere keeps its soft mean.
+    ``what_reid_present_soft_masks``). A slot that is largest nowhere depicts nothing and gets
+    ``what = 0`` (giving it its soft mean instead lowered the re-identification: it then
+    passes for whatever its faint mask covers).
 
     Args:
         masks (torch.Tensor): ``[*B, K, h, w]`` non-negative masks.
@@ -136,10 +138,7 @@ def slot_what(
     if hard:
         # the largest mask at each pixel (an exact tie counts for each tied slot); 30x faster
         # than one_hot(argmax) here
-        masks_hard = masks * (masks == masks.amax(-3, keepdim=True))
-        # a slot that is largest nowhere keeps its soft mask
-        nowhere = masks_hard.sum((-2, -1), keepdim=True) <= eps
-        masks = torch.where(nowhere, masks, masks_hard)
+        masks = masks * (masks == masks.amax(-3, keepdim=True))
     total = torch.einsum("...khw,...chw->...kc", masks, pixels.to(masks.dtype))
     return total / (masks.sum((-2, -1)).unsqueeze(-1) + eps)
 
