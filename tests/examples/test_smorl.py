@@ -176,5 +176,9 @@ def test_compiled_loss_trains_like_eager(tmp_path):
         states.append(_final_state(logdir)[0])
     eager, compiled = states
     assert eager.keys() == compiled.keys()
-    for key in eager:
+    # the key bias of the goal attention adds q . b_k to every slot's logit alike, so the softmax
+    # cancels it: its gradient is 0 up to float noise, which Adam scales to lr-sized steps
+    noise_only = {k for k in eager if k.endswith("attention.k_proj.bias")}
+    assert len(noise_only) == 3  # actor, critic, target critic
+    for key in eager.keys() - noise_only:
         torch.testing.assert_close(compiled[key], eager[key], rtol=1e-4, atol=1e-5, msg=key)
