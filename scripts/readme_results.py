@@ -290,7 +290,7 @@ def object_discovery() -> list[str]:
         ("what_reid_present", "`what` re-identification (present slots)", ".3f"),
         ("what_reid", "`what` re-identification (all slots)", ".3f"),
         ("what_reid_moved", "`what` re-id, pucks moved > 3 px", ".3f"),
-        ("what_reid_present_soft_masks", "`what` re-id (present), `what_masks=\"soft\"`", ".3f"),
+        ("what_reid_present_soft_masks", '`what` re-id (present), `what_masks="soft"`', ".3f"),
     )
     targets = data.get("targets", {})
     lines = [
