@@ -30,8 +30,6 @@ import argparse
 import importlib.util
 import json
 import os
-import platform
-import sys
 import time
 from functools import partial
 from pathlib import Path
@@ -59,12 +57,12 @@ def grads(agent, fn, batch, seed: int) -> tuple[torch.Tensor, list[torch.Tensor]
     return terms, out
 
 
-def numerics(agent, checks: int) -> dict:
+def numerics(agent, compiled, checks: int) -> dict:
     worst_abs, worst_rel, worst_term = 0.0, 0.0, 0.0
     for i in range(checks):
         batch = agent.rb.sample()
         t_e, g_e = grads(agent, agent.loss_terms, batch, seed=i)
-        t_c, g_c = grads(agent, agent._loss_terms, batch, seed=i)
+        t_c, g_c = grads(agent, compiled, batch, seed=i)
         worst_term = max(worst_term, ((t_e - t_c).abs() / t_e.abs().clamp_min(1e-6)).max().item())
         flat_e = torch.cat([g.flatten() for g in g_e])
         flat_c = torch.cat([g.flatten() for g in g_c])
@@ -79,11 +77,9 @@ def numerics(agent, checks: int) -> dict:
 
 
 def update_with(agent, fn) -> None:
-    loss, _ = fn(agent.rb.sample())
-    agent.optimizer.zero_grad(set_to_none=True)
-    loss.backward()
-    agent.optimizer.step()
-    agent.target_updater.step()
+    """One ``Agent.update`` with ``fn`` as its loss forward (eager or compiled)."""
+    agent._loss_terms = fn
+    agent.update(1)
 
 
 def main() -> None:
@@ -104,16 +100,17 @@ def main() -> None:
         cfg = example.parse_config([*argv, "--batch-size", str(args.batch_size), "--compile"])
         agent = example.Agent(cfg, example.pretrain_data(cfg))
         speed.fill(agent, cfg, args.fill_steps)
+        compiled_fn = agent._loss_terms
         t0 = time.perf_counter()
         for _ in range(3):
-            update_with(agent, agent._loss_terms)
+            update_with(agent, compiled_fn)
         compile_s = time.perf_counter() - t0
         row = {"policy": policy, "batch_size": args.batch_size, "compile_s": round(compile_s, 1)}
-        row.update(numerics(agent, args.checks))
+        row.update(numerics(agent, compiled_fn, args.checks))
         rounds = []
         for _ in range(args.rounds):
             eager = speed.timed(partial(update_with, agent, agent.loss_terms), args.repeats)
-            compiled = speed.timed(partial(update_with, agent, agent._loss_terms), args.repeats)
+            compiled = speed.timed(partial(update_with, agent, compiled_fn), args.repeats)
             rounds.append(
                 {
                     "eager_update_ms": round(eager, 2),
@@ -130,17 +127,14 @@ def main() -> None:
         )
         print(json.dumps(row), flush=True)
         results.append(row)
-    out = {
-        "command": "python benchmarks/smorl_update_compile.py " + " ".join(sys.argv[1:]),
-        "machine": {"cpu_count": os.cpu_count(), "threads": 1, "python": platform.python_version()},
-        "torch": torch.__version__,
-        "n_objects": args.n_objects,
-        "note": "2 shared cores, one other job running (load_avg_1min); update = buffer sample "
+    speed.write_results(
+        args.output,
+        "smorl_update_compile.py",
+        args.n_objects,
+        results,
+        note="2 shared cores, one other job running (load_avg_1min); update = buffer sample "
         "+ relabel + SACLoss forward/backward + Adam + FlatSoftUpdate",
-        "results": results,
-    }
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text(json.dumps(out, indent=1) + "\n")
+    )
 
 
 if __name__ == "__main__":

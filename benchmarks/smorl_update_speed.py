@@ -53,6 +53,20 @@ def timed(fn, repeats: int) -> float:
     return (time.perf_counter() - t0) / repeats * 1e3
 
 
+def write_results(path: Path, script: str, n_objects: int, results: list, note: str) -> None:
+    """Write a benchmark's rows with the command, machine, torch version and ``note``."""
+    out = {
+        "command": f"python benchmarks/{script} " + " ".join(sys.argv[1:]),
+        "machine": {"cpu_count": os.cpu_count(), "threads": 1, "python": platform.python_version()},
+        "torch": torch.__version__,
+        "n_objects": n_objects,
+        "note": note,
+        "results": results,
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=1) + "\n")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n-objects", type=int, default=3)
@@ -89,17 +103,14 @@ def main() -> None:
             }
             print(json.dumps(row), flush=True)
             results.append(row)
-    out = {
-        "command": "python benchmarks/smorl_update_speed.py " + " ".join(sys.argv[1:]),
-        "machine": {"cpu_count": os.cpu_count(), "threads": 1, "python": platform.python_version()},
-        "torch": torch.__version__,
-        "n_objects": args.n_objects,
-        "note": "2 shared cores: other jobs ran at the same time (load_avg_1min); SAC update = "
+    write_results(
+        args.output,
+        "smorl_update_speed.py",
+        args.n_objects,
+        results,
+        note="2 shared cores: other jobs ran at the same time (load_avg_1min); SAC update = "
         "buffer sample + relabel + SACLoss forward/backward + Adam + SoftUpdate",
-        "results": results,
-    }
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text(json.dumps(out, indent=1) + "\n")
+    )
 
 
 if __name__ == "__main__":
