@@ -5,7 +5,9 @@ Usage::
     python benchmarks/results/slots/make_experiments_json.py ~/torchrl_oc_runs/slots/e*
 
 Each argument is a ``--logdir`` of ``examples/pretrain_slots.py`` (``config.json`` and
-``progress.csv``); a run stopped before its ``--steps`` is marked ``"finished": false``.
+``progress.csv``); a run stopped before its ``--steps`` is marked ``"finished": false``. The
+experiments already in ``experiments.json`` are kept unless a run of the same name is given
+(their folders may be on an earlier machine).
 """
 
 from __future__ import annotations
@@ -45,6 +47,10 @@ def main(argv=None) -> list[dict]:
             "curve": [{k: r[k] for k in ("step", "fg_ari", "mbo", "puck_mse")} for r in rows],
         })  # fmt: skip
     path = Path(__file__).resolve().parent / "experiments.json"
+    given = {e["name"] for e in out}
+    if path.is_file():
+        kept = [e for e in json.loads(path.read_text()) if e["name"] not in given]
+        out = kept + out
     path.write_text(json.dumps(out, indent=2))
     for e in out:
         last = e["last"]
