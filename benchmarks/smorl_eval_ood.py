@@ -44,6 +44,17 @@ def load_config(run_dir: Path) -> example.Config:
     return example.parse_config(argv)
 
 
+def load_agent(run_dir: Path) -> tuple[example.Config, example.Agent, dict]:
+    """The run's config, its agent with the checkpoint's networks, and the checkpoint."""
+    cfg = load_config(run_dir)
+    if cfg.policy != "attention":
+        sys.exit("Only attention policies are evaluated by composition.")
+    state = torch.load(run_dir / "checkpoint" / "state.pt", weights_only=False)
+    agent = example.Agent(cfg, example.pretrain_data(cfg))
+    agent.loss.load_state_dict(state["agent"]["loss"])
+    return cfg, agent, state
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run_dir", type=Path)
@@ -51,12 +62,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=20)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    cfg = load_config(args.run_dir)
-    if cfg.policy != "attention":
-        sys.exit("Only attention policies read another number of objects.")
-    state = torch.load(args.run_dir / "checkpoint" / "state.pt", weights_only=False)
-    agent = example.Agent(cfg, example.pretrain_data(cfg))
-    agent.loss.load_state_dict(state["agent"]["loss"])
+    cfg, agent, state = load_agent(args.run_dir)
     results = {}
     for n in args.eval_n_objects:
         eval_cfg = dataclasses.replace(cfg, eval_n_objects=n, eval_episodes=args.episodes)

@@ -70,3 +70,19 @@ def test_all_solved_ends_the_episode_and_evaluate_averages():
     with pytest.raises(ValueError, match="horizon must be a positive int"):
         SubgoalComposer(env, passive, gt.goal_slots, horizon=0)
     env.close()
+
+
+def test_last_states_follow_the_attempts():
+    env = make_smorl_env(2, max_episode_steps=60)
+    env.set_seed(2)
+    gt = env.transform[0]
+    push = lambda td: td.set("action", torch.tensor([0.0, 1.0]))  # noqa: E731  (drive +y)
+    composer = SubgoalComposer(env, push, gt.goal_slots, horizon=20)
+    stats = composer.run_episode()
+    states = composer.last_states
+    assert len(states) == len(composer.last_trace) + 1
+    distances = [state["object_distance"] for state in states]
+    assert all(d.shape == (2,) for d in distances)
+    assert distances[0].mean().item() == pytest.approx(stats["initial_distance"])
+    assert distances[-1].mean().item() == pytest.approx(stats["final_distance"])
+    env.close()

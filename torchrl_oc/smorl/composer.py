@@ -69,6 +69,8 @@ class SubgoalComposer:
         (True, 0.0)
         >>> [steps for _, steps, _ in composer.last_trace]  # (2 (2 + 1) - 1) x 20 steps
         [20, 20, 20, 20, 20]
+        >>> len(composer.last_states), composer.last_states[-1]["object_distance"].shape
+        (6, torch.Size([2]))
         >>> env.close()
     """
 
@@ -105,6 +107,10 @@ class SubgoalComposer:
         self.generator = generator
         #: the attempts of the last episode: (sub-goal index, steps taken, solved at the visit)
         self.last_trace: list[tuple[int, int, bool]] = []
+        #: the env's tensordict at reset and after each attempt of ``last_trace``
+        #: (``len(last_trace) + 1`` of them): what an attempt did to its own and the other
+        #: objects, and where it left the arm
+        self.last_states: list[TensorDictBase] = []
 
     def _solved(self, td: TensorDictBase, goals: TensorDictBase) -> torch.Tensor:
         """``[M]`` bool: which sub-goals the slots of ``td`` solve now."""
@@ -123,6 +129,7 @@ class SubgoalComposer:
     def run_episode(self) -> dict[str, float]:
         """One episode; returns ``initial_distance``, ``final_distance``, ``success``, ``steps``."""
         td = self.env.reset()
+        states = [td.clone()]
         initial = td.get(self.distance_key).float().mean()
         goals = self.goal_slots_fn(td)
         present = goals.get("present", None)
@@ -138,6 +145,7 @@ class SubgoalComposer:
                 break
             if bool(solved[current]):
                 trace.append((current, 0, True))
+                states.append(states[-1])
                 current = (current + 1) % m
                 continue
             goal = goals[current].select("what", "where")
@@ -151,8 +159,9 @@ class SubgoalComposer:
                 if bool(self._solved(td, goals[current : current + 1])[0]):
                     break
             trace.append((current, taken, False))
+            states.append(td.clone())
             current = (current + 1) % m
-        self.last_trace = trace
+        self.last_trace, self.last_states = trace, states
         return {
             "initial_distance": float(initial),
             "final_distance": float(td.get(self.distance_key).float().mean()),

@@ -1,0 +1,161 @@
+"""What each sub-goal attempt of SMORL's evaluation does to its own puck and to the others.
+
+The evaluation by composition (:class:`~torchrl_oc.smorl.SubgoalComposer`) gives each puck a
+few H-step attempts in turn; its metric is the pucks' mean final distance against the passive
+policy's. A policy that solves its training sub-goals can still score poorly there, either
+because its attempts move the goal puck only part of the way or because later attempts push
+away pucks already placed. This loads a run's checkpoint (as ``benchmarks/smorl_eval_ood.py``
+does), runs ``--episodes`` composition episodes (the run's evaluation settings, other seeds) and
+records the state at reset and after every attempt (``SubgoalComposer.last_states``)::
+
+    python benchmarks/smorl_eval_trace.py ~/torchrl_oc_runs/smorl/gt_attention_3obj/seed0
+
+Writes ``eval_trace.json`` into the run directory (and prints it):
+
+- per attempt (ground-truth slots, where sub-goal k is puck k): the goal puck's distance before
+  and after, the share of attempts that end with it solved (< the run's ``solved_threshold``),
+  that leave it where it was (moved < 5 mm: stalled), that end with the gripper at its box's
+  edge (within 5 mm of ``HAND_LOW`` / ``HAND_HIGH``), the other pucks' mean change of distance,
+  and the share of attempts that push an already solved other puck out of its threshold; also
+  per attempt order (first, second, ...);
+- per puck and episode: the share solved at some point of the episode and at its end, and the
+  share that end against the table's rims (within 1 cm of the rim, where the gripper, which
+  stops 5 cm inside the edges, can no longer get behind them);
+- the same episodes' final / passive ratio, as in ``progress.csv``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import torch
+
+from torchrl_oc.envs._rearrange_scene import (
+    HAND_HIGH,
+    HAND_LOW,
+    PUCK_RADIUS,
+    TABLE_CENTER,
+    TABLE_HALF_EXTENT,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+_spec = importlib.util.spec_from_file_location(
+    "smorl_eval_ood", ROOT / "benchmarks" / "smorl_eval_ood.py"
+)
+ood = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(ood)
+example = ood.example
+
+
+def attempt_stats(trace, states, threshold: float) -> list[dict]:
+    """One row per attempt (skipped visits left out) from a composer episode."""
+    hand_low = torch.as_tensor(HAND_LOW[:2], dtype=torch.float32)
+    hand_high = torch.as_tensor(HAND_HIGH[:2], dtype=torch.float32)
+    rows = []
+    for i, (goal, steps, skipped) in enumerate(trace):
+        if skipped:
+            continue
+        before = states[i]["object_distance"].float()
+        after = states[i + 1]["object_distance"].float()
+        where_before, where_after = states[i]["slots", "where"], states[i + 1]["slots", "where"]
+        arm = where_after[0, :2]
+        moved = (where_after[goal + 1, :2] - where_before[goal + 1, :2]).norm()
+        others = torch.ones_like(before, dtype=torch.bool)
+        others[goal] = False
+        knocked = (before < threshold) & (after >= threshold) & others
+        at_edge = ((arm - hand_low).abs() < 5e-3) | ((arm - hand_high).abs() < 5e-3)
+        rows.append(
+            {
+                "order": len(rows),
+                "steps": steps,
+                "goal_before": before[goal].item(),
+                "goal_after": after[goal].item(),
+                "goal_solved": bool(after[goal] < threshold),
+                "stalled": bool(moved < 5e-3),
+                "arm_at_edge": bool(at_edge.any()),
+                "others_change": (after - before)[others].mean().item() if others.any() else 0.0,
+                "knocked_off": bool(knocked.any()),
+            }
+        )
+    return rows
+
+
+def at_rim(pucks: torch.Tensor) -> torch.Tensor:
+    """``[N]`` bool: pucks within 1 cm of the rims (centre within radius + 1 cm of an edge)."""
+    center = torch.as_tensor(TABLE_CENTER, dtype=torch.float32)
+    half = torch.as_tensor(TABLE_HALF_EXTENT, dtype=torch.float32)
+    gap = half - (pucks[..., :2] - center).abs() - PUCK_RADIUS
+    return (gap < 0.01).any(-1)
+
+
+def mean(values) -> float | None:
+    values = list(values)
+    return sum(values) / len(values) if values else None
+
+
+def summarize(rows: list[dict]) -> dict:
+    return {
+        "attempts": len(rows),
+        "goal_before": mean(r["goal_before"] for r in rows),
+        "goal_after": mean(r["goal_after"] for r in rows),
+        "goal_solved": mean(float(r["goal_solved"]) for r in rows),
+        "stalled": mean(float(r["stalled"]) for r in rows),
+        "arm_at_edge": mean(float(r["arm_at_edge"]) for r in rows),
+        "others_change": mean(r["others_change"] for r in rows),
+        "knocked_off": mean(float(r["knocked_off"]) for r in rows),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run_dir", type=Path)
+    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=123, help="offset of the episodes' seed")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    cfg, agent, state = ood.load_agent(args.run_dir)
+    if cfg.representation != "gt":
+        sys.exit("The per-puck attribution needs ground-truth slots (sub-goal k = puck k).")
+    evaluator = example.Evaluator(dataclasses.replace(cfg, eval_episodes=1), agent)
+    composer = evaluator.composer
+    rows, ever, final, rim, initial_d, final_d = [], [], [], [], [], []
+    for episode in range(args.episodes):
+        evaluator(args.seed + episode)  # one seeded episode (Evaluator's seeding)
+        states = composer.last_states
+        rows += attempt_stats(composer.last_trace, states, cfg.solved_threshold)
+        distances = torch.stack([state["object_distance"].float() for state in states])
+        ever.append((distances < cfg.solved_threshold).any(0).float().mean().item())
+        final.append((distances[-1] < cfg.solved_threshold).float().mean().item())
+        rim.append(at_rim(states[-1]["slots", "where"][1:]).float().mean().item())
+        initial_d.append(distances[0].mean().item())
+        final_d.append(distances[-1].mean().item())
+    evaluator.close()
+    by_order = {}
+    for r in rows:
+        by_order.setdefault(r["order"], []).append(r)
+    out = {
+        "command": "python benchmarks/smorl_eval_trace.py " + " ".join(sys.argv[1:]),
+        "n_objects": cfg.n_objects,
+        "checkpoint_env_steps": int(state["run"]["env_steps"]),
+        "checkpoint_updates": int(state["run"]["updates"]),
+        "episodes": args.episodes,
+        "horizon": example.horizon(cfg),
+        "solved_threshold": cfg.solved_threshold,
+        "ratio_to_passive": mean(final_d) / mean(initial_d),
+        "pucks_solved_at_some_point": mean(ever),
+        "pucks_solved_at_end": mean(final),
+        "pucks_at_rim_at_end": mean(rim),
+        "attempts": summarize(rows),
+        "attempts_by_order": {str(k): summarize(v) for k, v in sorted(by_order.items())},
+    }
+    print(json.dumps(out, indent=1))
+    (args.run_dir / "eval_trace.json").write_text(json.dumps(out, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
