@@ -35,6 +35,8 @@ def load_config(run_dir: Path) -> example.Config:
     saved = json.loads((run_dir / "config.json").read_text())
     argv = []
     for field in dataclasses.fields(example.Config):
+        if field.name not in saved:  # an option newer than the run: its default
+            continue
         value = saved[field.name]
         flag = f"--{field.name.replace('_', '-')}"
         if field.type == "bool":

@@ -371,7 +371,8 @@ def smorl() -> list[str]:
     if data is None:
         return _missing("smorl/summary.json")
     lines = [
-        "**SMORL, ground truth** (`examples/smorl.py`, SAC on MultiObjectRearrange, one seed each; "
+        "**SMORL** (`examples/smorl.py`, SAC on MultiObjectRearrange, one seed each; ground-truth "
+        "slots (`gt_`) or the committed slot encoder (`slots_`); "
         "average final object distance over evaluation episodes by sub-goal composition, against "
         "the passive policy on the same episodes; runs in `benchmarks/results/smorl/`), "
         f"`{data['command']}`:",
@@ -410,6 +411,20 @@ def smorl() -> list[str]:
         f"{verdict}; the paper trains 3-4 x 10^5 env steps.",
         "",
     ]
+    visual = _longest_run(runs, representation="slots", policy="attention", n_objects=2)
+    if visual is not None:
+        state = (
+            f"{visual['env_steps']:,} of {visual['target_env_steps']:,} env steps, partial"
+            if visual["partial"]
+            else f"{visual['env_steps']:,} env steps"
+        )
+        lines += [
+            f"Target: visual SMORL on 2 objects clearly below passive: {visual['name']} "
+            f"(the committed slot encoder; {state}) ends at "
+            f"{visual['last_ratio_to_passive']:.2f} of passive, best "
+            f"{min(r for _, r in visual['ratio_to_passive_per_eval']):.2f}.",
+            "",
+        ]
     two = _longest_run(runs, policy="attention", n_objects=2, eval_n_objects=2)
     one = _longest_run(runs, policy="attention", n_objects=1, eval_n_objects=1)
     ood = None if two is None else _load(f"smorl/{two['name']}/seed{two['seed']}/ood.json")
@@ -434,6 +449,44 @@ def smorl() -> list[str]:
             "",
         ]
     return lines
+
+
+def smorl_eval_traces() -> list[str]:
+    data = _load("smorl/summary.json")
+    if data is None:
+        return []
+    rows = []
+    for run in data["runs"]:
+        trace = _load(f"smorl/{run['name']}/seed{run['seed']}/eval_trace.json")
+        if trace is None:
+            continue
+        first = trace["attempts_by_order"]["0"]
+        later = [a for k, a in trace["attempts_by_order"].items() if k != "0"]
+        n_later = sum(a["attempts"] for a in later)
+        solved_later = sum(a["goal_solved"] * a["attempts"] for a in later) / max(n_later, 1)
+        every = trace["attempts"]
+        rows.append(
+            f"| {run['name']} | {trace['checkpoint_env_steps']:,} | {trace['episodes']} | "
+            f"{every['attempts']} | {first['goal_solved']:.2f} | {solved_later:.2f} | "
+            f"{every['stalled']:.2f} | {every['arm_at_edge']:.2f} | {every['knocked_off']:.2f} | "
+            f"{trace['pucks_solved_at_some_point']:.2f} / {trace['pucks_solved_at_end']:.2f} | "
+            f"{trace['pucks_at_rim_at_end']:.2f} | {trace['ratio_to_passive']:.2f} |"
+        )
+    if not rows:
+        return []
+    return [
+        "**Where the composition fails** (`python benchmarks/smorl_eval_trace.py RUN_DIR "
+        "--episodes 20`: the final checkpoint on other evaluation episodes; per sub-goal "
+        "attempt, shares of attempts):",
+        "",
+        "| run | checkpoint (env steps) | episodes | attempts | 1st attempt solves its puck "
+        "| later attempts solve theirs | stalled (goal puck moved < 5 mm) | arm ends at the "
+        "gripper box's edge | knocks a solved puck off | pucks solved at some point / at the "
+        "end | pucks at a rim at the end | final / passive |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        *rows,
+        "",
+    ]
 
 
 def smorl_compile() -> list[str]:
@@ -481,6 +534,7 @@ def render() -> str:
         cai_rl,
         object_discovery,
         smorl,
+        smorl_eval_traces,
         smorl_compile,
         env_throughput,
     ):
