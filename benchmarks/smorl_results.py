@@ -15,7 +15,8 @@ finished run, ``ood.json`` of ``benchmarks/smorl_eval_ood.py``, ``eval_trace.jso
 ``benchmarks/smorl_eval_trace.py`` and ``training_subgoals.json`` of
 ``benchmarks/smorl_training_subgoals.py`` where present) to ``benchmarks/results/smorl/<representation>_<policy>_<n>obj/seed<k>/`` (the
 folder name comes from the run's ``config.json``; ``_h<H>`` is added for a ``--horizon`` other
-than the mode's default, ``_concat`` for the no-attention ablation (``--aggregation concat``),
+than the mode's default, ``_concat`` for the no-attention ablation (``--aggregation concat``), ``_handrandom`` for
+``--hand-start random``,
 ``_<k>k`` for a budget other than the first runs' 30,000 env steps, and ``_eval<m>obj`` when it
 was evaluated on another number of objects), draws one overlay PNG per number of training
 objects with the
@@ -56,6 +57,8 @@ def run_name(config: dict) -> str:
         name += f"_h{int(config['horizon'])}"
     if config.get("aggregation", "attention") != "attention":
         name += f"_{config['aggregation']}"
+    if config.get("hand_start", "fixed") != "fixed":
+        name += f"_hand{config['hand_start']}"
     if int(config["steps"]) != 30000:  # the budget of the first runs
         name += f"_{int(config['steps']) // 1000}k"
     eval_n = int(config.get("eval_n_objects", 0))

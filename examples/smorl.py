@@ -89,6 +89,7 @@ POLICIES = ("attention", "flat")
 MODES = ("rearrange", "push")
 WARMUP_POLICIES = ("policy", "random")
 AGGREGATIONS = ("attention", "concat")
+HAND_STARTS = ("fixed", "random")
 COLUMNS = (
     "env_steps",
     "avg_final_distance",
@@ -175,6 +176,10 @@ class Config:
     """the policy's initial TanhNormal scale (the SMORL release: 0.2; here an untrained policy at
     0.2 drives the arm to the table's edge and moves a puck in few episodes,
     benchmarks/smorl_exploration.py)"""
+    hand_start: str = "fixed"
+    """where the gripper starts a training episode: fixed (the env's start pose) or random
+    (uniform in the gripper's box, so the policy also learns to act from where an earlier
+    sub-goal left the arm, as the evaluation by composition needs); evaluation starts fixed"""
     action_scale: float = 0.1
     """metres of gripper motion per unit action (MultiObjectRearrange's own default is Fetch's
     0.05; the SMORL release's Sawyer moves 0.1; at 0.05 random actions move a puck in half as
@@ -235,6 +240,7 @@ def check_config(cfg: Config, parser) -> None:
         ("mode", MODES),
         ("warmup_policy", WARMUP_POLICIES),
         ("aggregation", AGGREGATIONS),
+        ("hand_start", HAND_STARTS),
     ):
         if getattr(cfg, name) not in valid:
             parser.error(
@@ -310,7 +316,7 @@ def eval_steps(cfg: Config, n_objects: int) -> int:
     return (2 * (n_objects + 1) - 1) * horizon(cfg)
 
 
-def make_flat_env(cfg: Config, n_objects: int, max_episode_steps: int):
+def make_flat_env(cfg: Config, n_objects: int, max_episode_steps: int, hand_start: str = "fixed"):
     """MultiObjectRearrange with the per-object goals flattened to vectors (flat SAC + HER)."""
     base = make_env(
         "MultiObjectRearrange",
@@ -319,6 +325,7 @@ def make_flat_env(cfg: Config, n_objects: int, max_episode_steps: int):
         action_mode="xy",
         action_scale=cfg.action_scale,
         max_episode_steps=max_episode_steps,
+        hand_start=hand_start,
     )
     return TransformedEnv(
         base, FlattenObservation(-2, -1, in_keys=["achieved_goal", "desired_goal"])
@@ -505,11 +512,12 @@ def pretrain_data(cfg: Config) -> dict:
             encoder=cfg.encoder or None,
             max_episode_steps=horizon(cfg),
             action_scale=cfg.action_scale,
+            hand_start=cfg.hand_start,
         )
         td = random_rollout(env, cfg.pretrain_steps, seed)
         out = {"slots": td["next", "slots"].select("what", "where", "present")}
     else:
-        env = make_flat_env(cfg, cfg.n_objects, cfg.flat_episode_steps)
+        env = make_flat_env(cfg, cfg.n_objects, cfg.flat_episode_steps, cfg.hand_start)
         td = random_rollout(env, cfg.pretrain_steps, seed)
         out = {"data": td}
     out["action_spec"] = env.action_spec.clone()
@@ -520,7 +528,9 @@ def pretrain_data(cfg: Config) -> dict:
 def train_env_factory(cfg: Config, agent: Agent):
     """A picklable env constructor (multi-process collectors spawn their workers)."""
     if cfg.policy == "flat":
-        return functools.partial(make_flat_env, cfg, cfg.n_objects, cfg.flat_episode_steps)
+        return functools.partial(
+            make_flat_env, cfg, cfg.n_objects, cfg.flat_episode_steps, cfg.hand_start
+        )
     return functools.partial(
         make_smorl_env,
         cfg.n_objects,
@@ -529,6 +539,7 @@ def train_env_factory(cfg: Config, agent: Agent):
         encoder=cfg.encoder or None,
         max_episode_steps=horizon(cfg),
         action_scale=cfg.action_scale,
+        hand_start=cfg.hand_start,
         density=agent.density,
         reward=MatchingReward(
             alpha=cfg.alpha, r_no_goal=cfg.r_no_goal, slots_key="slots", goal_key="goal"

@@ -13,6 +13,8 @@ from torchrl.envs.utils import check_env_specs
 
 from torchrl_oc.envs import make_env
 from torchrl_oc.envs._rearrange_scene import (
+    HAND_HIGH,
+    HAND_LOW,
     HAND_START_XY,
     PUCK_RADIUS,
     PUSH_STARTS,
@@ -195,6 +197,31 @@ class TestResetAndSeeding:
             )
         else:
             assert starts.std(0).min() > 0.03  # random starts
+        env.close()
+
+    @pytest.mark.parametrize("mode", ["rearrange", "push"])
+    def test_random_hand_start(self, mode):
+        env = MultiObjectRearrangeEnv(3, mode=mode, hand_start="random")
+        env.set_seed(0)
+        sl = observation_slices(3)["gripper_pos"]
+        grips = []
+        for _ in range(12):
+            td = env.reset()
+            grip = td["observation"][sl].numpy()
+            assert np.all(grip[:2] >= HAND_LOW[:2] - 0.01) and np.all(
+                grip[:2] <= HAND_HIGH[:2] + 0.01
+            )
+            start = td["achieved_goal"].numpy()
+            assert np.linalg.norm(start - grip[:2], axis=-1).min() >= 0.07, (grip, start)
+            if mode == "push":
+                np.testing.assert_allclose(start, PUSH_STARTS[:3], atol=1e-3)
+            # the pucks rest where they were put: a zero action leaves them there
+            nxt = env.step(td.set("action", torch.zeros(2)))["next"]
+            np.testing.assert_allclose(nxt["achieved_goal"].numpy(), start, atol=2e-3)
+            grips.append(grip[:2])
+        grips = np.stack(grips)
+        assert grips.std(0).min() > 0.05  # spread over the box, not at the fixed start
+        assert np.linalg.norm(grips - HAND_START_XY, axis=-1).max() > 0.1
         env.close()
 
     def test_reset_restores_arm(self):
@@ -461,6 +488,7 @@ class TestBadArgs:
             ({"action_mode": "joint"}, "action_mode"),
             ({"reward_type": "dense"}, "reward_type"),
             ({"camera": "side"}, "camera"),
+            ({"hand_start": "corner"}, "hand_start"),
         ],
     )
     def test_unknown_options(self, kwargs, name):

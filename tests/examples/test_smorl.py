@@ -50,8 +50,9 @@ def one_thread():
         ],
         ["--policy", "flat"],
         ["--policy", "attention", "--aggregation", "concat"],
+        ["--policy", "attention", "--hand-start", "random"],
     ],
-    ids=["attention", "attention-push-ood", "flat", "concat-ablation"],
+    ids=["attention", "attention-push-ood", "flat", "concat-ablation", "random-hand-start"],
 )
 def test_smoke_run_of_each_mode(extra, tmp_path):
     logdir = tmp_path / "run"
@@ -109,6 +110,7 @@ def test_bad_input_is_refused_before_anything_is_written(tmp_path):
         ["--action-scale", "-0.1"],
         ["--warmup-policy", "scripted"],
         ["--aggregation", "sum"],
+        ["--hand-start", "corner"],
         ["--aggregation", "concat", "--policy", "flat"],
         ["--aggregation", "concat", "--n-objects", "2", "--eval-n-objects", "3"],
     ):

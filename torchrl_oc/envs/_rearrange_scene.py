@@ -293,13 +293,18 @@ class RearrangeSim:
         mujoco_utils.reset_mocap_welds(m, d)
         mujoco.mj_forward(m, d)
         d.mocap_quat[0] = [1.0, 0.0, 1.0, 0.0]
-        target = np.array([HAND_START_XY[0], HAND_START_XY[1], HAND_PUSH_Z])
+        self._drive_gripper_to(HAND_START_XY)
+        d.time = 0.0
+        mujoco.mj_forward(m, d)
+
+    def _drive_gripper_to(self, xy: np.ndarray) -> None:
+        """Pull the grip site to ``xy`` at the push height through the mocap weld, then rest."""
+        m, d = self.model, self.data
+        target = np.array([xy[0], xy[1], HAND_PUSH_Z])
         for _ in range(15):
             d.mocap_pos[0] = d.xpos[self._gripper_body] + (target - self.grip_pos())
             mujoco.mj_step(m, d, nstep=self.n_substeps)
         d.qvel[:] = 0.0
-        d.time = 0.0
-        mujoco.mj_forward(m, d)
 
     def paint_robot(self, rgba: Sequence[float]) -> None:
         """Render every robot geom in one matte colour ``rgba`` (4 floats in [0, 1]).
@@ -336,12 +341,21 @@ class RearrangeSim:
         mujoco.mj_setState(self.model, self.data, state, mujoco.mjtState.mjSTATE_INTEGRATION)
         mujoco.mj_forward(self.model, self.data)
 
-    def reset(self, object_xy: np.ndarray) -> None:
-        """Restore the start pose of the arm and put the pucks at ``object_xy`` ([N, 2]), at rest."""
+    def reset(self, object_xy: np.ndarray, hand_xy: np.ndarray | None = None) -> None:
+        """Restore the start pose of the arm and put the pucks at ``object_xy`` ([N, 2]), at rest.
+
+        With ``hand_xy`` the gripper is then moved to that xy (at the push height) with the
+        pucks parked off the table, so that the arm's way there does not push them.
+        """
         mujoco.mj_resetData(self.model, self.data)
         mujoco.mj_setState(
             self.model, self.data, self._initial_state, mujoco.mjtState.mjSTATE_INTEGRATION
         )
+        if hand_xy is not None:
+            parked = np.stack([np.full(self.n_objects, 3.0), np.arange(self.n_objects)], -1)
+            self.set_object_xy(parked)
+            self._drive_gripper_to(np.asarray(hand_xy, dtype=np.float64))
+            self.data.time = 0.0
         self.set_object_xy(object_xy)
 
     def set_object_xy(self, object_xy: np.ndarray) -> None:

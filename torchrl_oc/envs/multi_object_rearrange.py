@@ -65,6 +65,8 @@ from torchrl_oc.envs._checks import (
     check_number,
 )
 from torchrl_oc.envs._rearrange_scene import (
+    HAND_HIGH,
+    HAND_LOW,
     HAND_START_XY,
     MAX_OBJECTS,
     PUCK_RADIUS,
@@ -85,6 +87,7 @@ __all__ = [
 ]
 
 _MODES = ("rearrange", "push")
+_HAND_STARTS = ("fixed", "random")
 _ACTION_MODES = ("xy", "full")
 _REWARD_TYPES = ("sum", "mean", "sparse")
 _CAMERAS = ("top", "top_perspective")
@@ -129,6 +132,13 @@ class MultiObjectRearrangeEnv(EnvBase):
 
     Keyword Args:
         mode: ``"rearrange"`` (random starts) or ``"push"`` (fixed starts).
+        hand_start: ``"fixed"`` (the gripper starts at xy (1.10, 0.75), default) or
+            ``"random"``: uniform in the gripper's box (x 1.10-1.50, y 0.45-1.05), the pucks'
+            starts at least 8 cm from it (in ``"push"`` mode the gripper is resampled until it
+            is clear of the fixed starts). The arm is driven there (300 physics substeps) with
+            the pucks off the table: a reset took ~33 ms instead of ~1.5 ms here, about seven
+            env steps. For training goal-conditioned policies that must also act from where an
+            earlier sub-goal left the arm (SMORL's evaluation by composition).
         action_mode: ``"xy"``: 2-d action in [-1, 1] moving the gripper by
             ``action * action_scale`` in the table plane; the gripper is held at puck height
             and its fingers closed (as in SMORL). ``"full"``: the 4-d Fetch action (dx, dy, dz,
@@ -218,6 +228,7 @@ class MultiObjectRearrangeEnv(EnvBase):
         *,
         mode: Literal["rearrange", "push"] = "rearrange",
         action_mode: Literal["xy", "full"] = "xy",
+        hand_start: Literal["fixed", "random"] = "fixed",
         from_pixels: bool = False,
         segmentation: bool = False,
         goal_pixels: bool | None = None,
@@ -260,6 +271,7 @@ class MultiObjectRearrangeEnv(EnvBase):
         for name, value, valid in (
             ("mode", mode, _MODES),
             ("action_mode", action_mode, _ACTION_MODES),
+            ("hand_start", hand_start, _HAND_STARTS),
             ("reward_type", reward_type, _REWARD_TYPES),
             ("camera", camera, _CAMERAS),
         ):
@@ -296,6 +308,7 @@ class MultiObjectRearrangeEnv(EnvBase):
         self.n_objects = int(n_objects)
         self.mode = mode
         self.action_mode = action_mode
+        self.hand_start = hand_start
         self.from_pixels = bool(from_pixels)
         self.segmentation = bool(segmentation)
         self.goal_pixels = bool(goal_pixels)
@@ -468,18 +481,37 @@ class MultiObjectRearrangeEnv(EnvBase):
                 return xy[hits[0]]
         return None
 
-    def _sample_layout(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray] | None:
-        """``(starts, goals)`` [N, 2] each, or ``None`` if the sampler found none."""
-        for _ in range(4):  # a new set of starts if no goals fit around these
+    def _sample_hand(self, rng: np.random.Generator) -> np.ndarray | None:
+        """The gripper's start xy: fixed, or uniform in its box (clear of push's fixed starts)."""
+        if self.hand_start == "fixed":
+            return HAND_START_XY
+        for _ in range(_SAMPLE_TRIES // _SAMPLE_BATCH):
+            hand = rng.uniform(HAND_LOW[:2], HAND_HIGH[:2])
             if self.mode == "rearrange":
-                start = self._sample_xy(rng, avoid=HAND_START_XY)
+                return hand
+            starts = PUSH_STARTS[: self.n_objects]
+            if (np.linalg.norm(starts - hand, axis=-1) >= _HAND_CLEARANCE).all():
+                return hand
+        return None
+
+    def _sample_layout(
+        self, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """``(starts, goals)`` [N, 2] each and the gripper's start xy, or ``None`` if the
+        sampler found none."""
+        for _ in range(4):  # a new set of starts if no goals fit around these
+            hand = self._sample_hand(rng)
+            if hand is None:
+                return None
+            if self.mode == "rearrange":
+                start = self._sample_xy(rng, avoid=hand)
                 if start is None:
-                    return None
+                    continue
             else:
                 start = PUSH_STARTS[: self.n_objects]
             goal = self._sample_xy(rng, away_from=start)
             if goal is not None:
-                return start, goal
+                return start, goal, hand
         return None
 
     def _no_layout_message(self) -> str:
@@ -584,8 +616,8 @@ class MultiObjectRearrangeEnv(EnvBase):
         layout = self._sample_layout(self._rng)
         if layout is None:  # the construction check makes this very unlikely
             raise RuntimeError(self._no_layout_message())
-        start, self._goal = layout
-        self.sim.reset(start)
+        start, self._goal, hand = layout
+        self.sim.reset(start, hand_xy=None if self.hand_start == "fixed" else hand)
         self._steps = 0
         self._needs_reset = False
         self._render_goal()

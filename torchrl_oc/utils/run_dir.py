@@ -64,10 +64,34 @@ def prepare_logdir(cfg, logdir: Path, resume: bool, resumable: Collection[str]) 
     """Check ``--resume`` against the saved ``config.json``, or refuse to overwrite another run.
 
     Writes ``config.json`` (every field as a string) and ``command.txt``. Raises
-    ``SystemExit`` with the reason (nothing is written then).
+    ``SystemExit`` with the reason (nothing is written then). An option that the saved run
+    predates (absent from its ``config.json``) matches when it has its default value.
+
+    Examples:
+        >>> import dataclasses, json, tempfile
+        >>> from pathlib import Path
+        >>> @dataclasses.dataclass
+        ... class Cfg:
+        ...     steps: int = 10
+        ...     new_option: str = "off"
+        >>> run = Path(tempfile.mkdtemp())
+        >>> (run / "checkpoint").mkdir()
+        >>> (run / "checkpoint" / "state.pt").touch()
+        >>> _ = (run / "config.json").write_text(json.dumps({"steps": "10"}))  # an older run
+        >>> try:
+        ...     prepare_logdir(Cfg(new_option="on"), run, resume=True, resumable=())
+        ... except SystemExit as e:
+        ...     print(str(e).split("; ")[1])
+        differing options (saved, now): {'new_option': (None, 'on')}. Use another --logdir or the saved options.
+        >>> prepare_logdir(Cfg(), run, resume=True, resumable=())  # the default: it resumes
     """
     config_path = logdir / "config.json"
     current = {k: str(v) for k, v in dataclasses.asdict(cfg).items()}
+    defaults = {
+        f.name: str(f.default)
+        for f in dataclasses.fields(cfg)
+        if f.default is not dataclasses.MISSING
+    }
     if resume:
         if not (logdir / "checkpoint" / "state.pt").exists():
             raise SystemExit(f"--resume: no checkpoint in {logdir / 'checkpoint'}.")
@@ -75,7 +99,7 @@ def prepare_logdir(cfg, logdir: Path, resume: bool, resumable: Collection[str]) 
         differ = {
             k: (saved.get(k), v)
             for k, v in current.items()
-            if k not in resumable and saved.get(k) != v
+            if k not in resumable and saved.get(k, defaults.get(k)) != v
         }
         if differ:
             raise SystemExit(
