@@ -178,8 +178,9 @@ class Config:
     benchmarks/smorl_exploration.py)"""
     hand_start: str = "fixed"
     """where the gripper starts a training episode: fixed (the env's start pose) or random
-    (uniform in the gripper's box, so the policy also learns to act from where an earlier
-    sub-goal left the arm, as the evaluation by composition needs); evaluation starts fixed"""
+    (uniform in the gripper's box, meant to teach the policy to act from where an earlier
+    sub-goal left the arm; on 1 object at 40k env steps its later composition attempts still
+    failed, benchmarks/results/smorl/README.md); evaluation starts fixed"""
     action_scale: float = 0.1
     """metres of gripper motion per unit action (MultiObjectRearrange's own default is Fetch's
     0.05; the SMORL release's Sawyer moves 0.1; at 0.05 random actions move a puck in half as
