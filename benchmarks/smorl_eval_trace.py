@@ -10,7 +10,10 @@ records the state at reset and after every attempt (``SubgoalComposer.last_state
 
     python benchmarks/smorl_eval_trace.py ~/torchrl_oc_runs/smorl/gt_attention_3obj/seed0
 
-Writes ``eval_trace.json`` into the run directory (and prints it):
+Writes ``eval_trace.json`` into the run directory (and prints it); with ``--stochastic`` the
+attempts sample the policy's actions instead of taking their mean (the evaluation's
+deterministic policy can rest in a state it does not leave), written to
+``eval_trace_stochastic.json``:
 
 - per attempt (ground-truth slots, where sub-goal k is puck k): the goal puck's distance before
   and after, the share of attempts that end with it solved (< the run's ``solved_threshold``),
@@ -34,6 +37,7 @@ import sys
 from pathlib import Path
 
 import torch
+from torchrl.envs import ExplorationType, set_exploration_type
 
 from torchrl_oc.envs._rearrange_scene import (
     HAND_HIGH,
@@ -116,6 +120,12 @@ def main() -> None:
     parser.add_argument("run_dir", type=Path)
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=123, help="offset of the episodes' seed")
+    parser.add_argument(
+        "--stochastic",
+        action="store_true",
+        help="sample the policy's actions in the attempts (SAC's exploration) instead of its "
+        "mean; writes eval_trace_stochastic.json",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     cfg, agent, state = ood.load_agent(args.run_dir)
@@ -125,7 +135,15 @@ def main() -> None:
     composer = evaluator.composer
     rows, ever, final, rim, initial_d, final_d = [], [], [], [], [], []
     for episode in range(args.episodes):
-        evaluator(args.seed + episode)  # one seeded episode (Evaluator's seeding)
+        if args.stochastic:  # Evaluator's seeding, and the global RNG for the action samples
+            seed = cfg.seed + 10**6 + args.seed + episode
+            evaluator.env.set_seed(seed)
+            evaluator.generator.manual_seed(seed)
+            torch.manual_seed(seed)
+            with set_exploration_type(ExplorationType.RANDOM):
+                composer.run_episode()
+        else:
+            evaluator(args.seed + episode)  # one seeded episode (Evaluator's seeding)
         states = composer.last_states
         rows += attempt_stats(composer.last_trace, states, cfg.solved_threshold)
         distances = torch.stack([state["object_distance"].float() for state in states])
@@ -144,6 +162,7 @@ def main() -> None:
         "checkpoint_env_steps": int(state["run"]["env_steps"]),
         "checkpoint_updates": int(state["run"]["updates"]),
         "episodes": args.episodes,
+        "actions": "sampled" if args.stochastic else "deterministic (the mean)",
         "horizon": example.horizon(cfg),
         "solved_threshold": cfg.solved_threshold,
         "ratio_to_passive": mean(final_d) / mean(initial_d),
@@ -154,7 +173,8 @@ def main() -> None:
         "attempts_by_order": {str(k): summarize(v) for k, v in sorted(by_order.items())},
     }
     print(json.dumps(out, indent=1))
-    (args.run_dir / "eval_trace.json").write_text(json.dumps(out, indent=1) + "\n")
+    name = "eval_trace_stochastic.json" if args.stochastic else "eval_trace.json"
+    (args.run_dir / name).write_text(json.dumps(out, indent=1) + "\n")
 
 
 if __name__ == "__main__":
