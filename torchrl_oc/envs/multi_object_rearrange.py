@@ -136,8 +136,8 @@ class MultiObjectRearrangeEnv(EnvBase):
             ``"random"``: uniform in the gripper's box (x 1.10-1.50, y 0.45-1.05), the pucks'
             starts at least 8 cm from it (in ``"push"`` mode the gripper is resampled until it
             is clear of the fixed starts). The arm is driven there (300 physics substeps) with
-            the pucks off the table: a reset took ~33 ms instead of ~1.5 ms here, about seven
-            env steps. For training goal-conditioned policies that must also act from where an
+            the pucks off the table: a reset took ~21 ms instead of ~1.1 ms here, about eight
+            env steps (``benchmarks/results/multi_object_rearrange_reset.json``). For training goal-conditioned policies that must also act from where an
             earlier sub-goal left the arm (SMORL's evaluation by composition).
         action_mode: ``"xy"``: 2-d action in [-1, 1] moving the gripper by
             ``action * action_scale`` in the table plane; the gripper is held at puck height
