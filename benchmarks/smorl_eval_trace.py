@@ -37,7 +37,7 @@ import sys
 from pathlib import Path
 
 import torch
-from torchrl.envs import ExplorationType, set_exploration_type
+from torchrl.envs import ExplorationType
 
 from torchrl_oc.envs._rearrange_scene import (
     HAND_HIGH,
@@ -133,17 +133,12 @@ def main() -> None:
         sys.exit("The per-puck attribution needs ground-truth slots (sub-goal k = puck k).")
     evaluator = example.Evaluator(dataclasses.replace(cfg, eval_episodes=1), agent)
     composer = evaluator.composer
+    exploration = ExplorationType.RANDOM if args.stochastic else ExplorationType.DETERMINISTIC
     rows, ever, final, rim, initial_d, final_d = [], [], [], [], [], []
     for episode in range(args.episodes):
-        if args.stochastic:  # Evaluator's seeding, and the global RNG for the action samples
-            seed = cfg.seed + 10**6 + args.seed + episode
-            evaluator.env.set_seed(seed)
-            evaluator.generator.manual_seed(seed)
-            torch.manual_seed(seed)
-            with set_exploration_type(ExplorationType.RANDOM):
-                composer.run_episode()
-        else:
-            evaluator(args.seed + episode)  # one seeded episode (Evaluator's seeding)
+        # one seeded episode (Evaluator's seeding; the global RNG draws the sampled actions)
+        torch.manual_seed(cfg.seed + 10**6 + args.seed + episode)
+        evaluator(args.seed + episode, exploration)
         states = composer.last_states
         rows += attempt_stats(composer.last_trace, states, cfg.solved_threshold)
         distances = torch.stack([state["object_distance"].float() for state in states])

@@ -604,14 +604,16 @@ class Evaluator:
         else:
             self.env = make_flat_env(cfg, n, self.max_steps)
 
-    def __call__(self, env_steps: int) -> dict[str, float]:
+    def __call__(
+        self, env_steps: int, exploration_type: ExplorationType = ExplorationType.DETERMINISTIC
+    ) -> dict[str, float]:
         seed = self.cfg.seed + 10**6 + env_steps  # the same episodes after a resume
         self.env.set_seed(seed)
         self.generator.manual_seed(seed)
         if self.cfg.policy == "attention":
-            return self.composer.evaluate(self.cfg.eval_episodes)
+            return self.composer.evaluate(self.cfg.eval_episodes, exploration_type)
         final, initial, success = [], [], []
-        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        with torch.no_grad(), set_exploration_type(exploration_type):
             for _ in range(self.cfg.eval_episodes):
                 td = self.env.rollout(self.max_steps, self.agent.actor)
                 initial.append(td["object_distance"][0].mean())

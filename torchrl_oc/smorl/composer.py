@@ -169,8 +169,13 @@ class SubgoalComposer:
             "steps": steps,
         }
 
-    def evaluate(self, num_episodes: int) -> dict[str, float]:
-        """Run ``num_episodes`` episodes deterministically and average.
+    def evaluate(
+        self,
+        num_episodes: int,
+        exploration_type: ExplorationType = ExplorationType.DETERMINISTIC,
+    ) -> dict[str, float]:
+        """Run ``num_episodes`` episodes and average; the policy acts deterministically unless
+        ``exploration_type`` says otherwise (e.g. ``ExplorationType.RANDOM``: sampled actions).
 
         Returns:
             dict: ``avg_final_distance`` (mean object-goal distance at the end),
@@ -179,7 +184,7 @@ class SubgoalComposer:
         """
         if isinstance(num_episodes, bool) or not isinstance(num_episodes, int) or num_episodes < 1:
             raise ValueError(f"num_episodes must be a positive int, got {num_episodes!r}.")
-        with set_exploration_type(ExplorationType.DETERMINISTIC):
+        with set_exploration_type(exploration_type):
             runs = [self.run_episode() for _ in range(num_episodes)]
         mean = lambda k: sum(r[k] for r in runs) / len(runs)  # noqa: E731
         return {
