@@ -60,6 +60,8 @@ def run_name(config: dict) -> str:
         name += f"_{config['aggregation']}"
     if config.get("hand_start", "fixed") != "fixed":
         name += f"_hand{config['hand_start']}"
+    if int(config.get("chain_subgoals", 1)) != 1:
+        name += f"_chain{int(config['chain_subgoals'])}"
     if int(config["steps"]) != 30000:  # the budget of the first runs
         name += f"_{int(config['steps']) // 1000}k"
     eval_n = int(config.get("eval_n_objects", 0))

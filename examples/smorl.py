@@ -181,6 +181,10 @@ class Config:
     (uniform in the gripper's box, meant to teach the policy to act from where an earlier
     sub-goal left the arm; on 1 object at 40k env steps its later composition attempts still
     failed, benchmarks/results/smorl/README.md); evaluation starts fixed"""
+    chain_subgoals: int = 1
+    """training episodes (sub-goals) per physical reset (MultiObjectRearrange's chain_episodes):
+    above 1 a new sub-goal goes on from where the last one left the arm and the pucks, as the
+    later attempts of evaluation by composition do; 0: 2N - 1, one composition's worth"""
     action_scale: float = 0.1
     """metres of gripper motion per unit action (MultiObjectRearrange's own default is Fetch's
     0.05; the SMORL release's Sawyer moves 0.1; at 0.05 random actions move a puck in half as
@@ -285,6 +289,7 @@ def check_config(cfg: Config, parser) -> None:
         "checkpoint_every",
         "horizon",
         "learned_queries",
+        "chain_subgoals",
     ):
         if getattr(cfg, name) < 0:
             parser.error(f"--{name.replace('_', '-')} must be >= 0, got {getattr(cfg, name)}")
@@ -308,6 +313,11 @@ def horizon(cfg: Config) -> int:
     return cfg.horizon or (20 if cfg.mode == "rearrange" else 15)
 
 
+def chain_subgoals(cfg: Config) -> int:
+    """Training episodes per physical reset (``--chain-subgoals``; 0: one composition's worth)."""
+    return cfg.chain_subgoals or 2 * cfg.n_objects - 1
+
+
 def episode_steps(cfg: Config) -> int:
     """Training episode length: one sub-goal (attention) or ``--flat-episode-steps``."""
     return horizon(cfg) if cfg.policy == "attention" else cfg.flat_episode_steps
@@ -317,7 +327,13 @@ def eval_steps(cfg: Config, n_objects: int) -> int:
     return (2 * (n_objects + 1) - 1) * horizon(cfg)
 
 
-def make_flat_env(cfg: Config, n_objects: int, max_episode_steps: int, hand_start: str = "fixed"):
+def make_flat_env(
+    cfg: Config,
+    n_objects: int,
+    max_episode_steps: int,
+    hand_start: str = "fixed",
+    chain_episodes: int = 1,
+):
     """MultiObjectRearrange with the per-object goals flattened to vectors (flat SAC + HER)."""
     base = make_env(
         "MultiObjectRearrange",
@@ -327,6 +343,7 @@ def make_flat_env(cfg: Config, n_objects: int, max_episode_steps: int, hand_star
         action_scale=cfg.action_scale,
         max_episode_steps=max_episode_steps,
         hand_start=hand_start,
+        chain_episodes=chain_episodes,
     )
     return TransformedEnv(
         base, FlattenObservation(-2, -1, in_keys=["achieved_goal", "desired_goal"])
@@ -530,7 +547,12 @@ def train_env_factory(cfg: Config, agent: Agent):
     """A picklable env constructor (multi-process collectors spawn their workers)."""
     if cfg.policy == "flat":
         return functools.partial(
-            make_flat_env, cfg, cfg.n_objects, cfg.flat_episode_steps, cfg.hand_start
+            make_flat_env,
+            cfg,
+            cfg.n_objects,
+            cfg.flat_episode_steps,
+            cfg.hand_start,
+            chain_subgoals(cfg),
         )
     return functools.partial(
         make_smorl_env,
@@ -541,6 +563,7 @@ def train_env_factory(cfg: Config, agent: Agent):
         max_episode_steps=horizon(cfg),
         action_scale=cfg.action_scale,
         hand_start=cfg.hand_start,
+        chain_episodes=chain_subgoals(cfg),
         density=agent.density,
         reward=MatchingReward(
             alpha=cfg.alpha, r_no_goal=cfg.r_no_goal, slots_key="slots", goal_key="goal"

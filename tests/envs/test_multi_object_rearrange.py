@@ -224,6 +224,37 @@ class TestResetAndSeeding:
         assert np.linalg.norm(grips - HAND_START_XY, axis=-1).max() > 0.1
         env.close()
 
+    def test_chain_episodes(self):
+        """k episodes share one physical reset; new goals each time, away from the pucks."""
+        env = MultiObjectRearrangeEnv(2, chain_episodes=3, max_episode_steps=6)
+        env.set_seed(0)
+        sl = observation_slices(2)["gripper_pos"]
+        push = torch.tensor([1.0, 0.0])  # drives the gripper away from its start
+        td = env.reset()
+        np.testing.assert_allclose(td["observation"][sl][:2].numpy(), HAND_START_XY, atol=0.01)
+        for episode in range(4):
+            for _ in range(6):
+                end = env.step(td.set("action", push))["next"]
+                td = end.clone()
+            assert end["truncated"].item()
+            td = env.reset()
+            assert td["step_count"].item() == 0
+            grip = td["observation"][sl][:2].numpy()
+            if episode != 2:  # episodes 2, 3 go on from where the last one ended; 5 from 4
+                torch.testing.assert_close(td["observation"], end["observation"])
+                assert np.linalg.norm(grip - HAND_START_XY) > 0.1
+                moved = np.linalg.norm(td["desired_goal"] - end["desired_goal"], axis=-1)
+                assert (moved > 0).all()  # new goals ...
+                away = np.linalg.norm(td["desired_goal"] - td["achieved_goal"], axis=-1)
+                assert (away >= env.min_goal_distance).all()  # ... none solved at the start
+            else:  # the 4th episode starts from a full reset
+                np.testing.assert_allclose(grip, HAND_START_XY, atol=0.01)
+        # a reset in mid-episode is a full one
+        env.step(td.set("action", push))
+        td = env.reset()
+        np.testing.assert_allclose(td["observation"][sl][:2].numpy(), HAND_START_XY, atol=0.01)
+        env.close()
+
     def test_reset_restores_arm(self):
         env = MultiObjectRearrangeEnv(1)
         env.set_seed(0)
@@ -500,6 +531,8 @@ class TestBadArgs:
             MultiObjectRearrangeEnv(2, from_pixels=True, image_size=0)
         with pytest.raises(ValueError, match="max_episode_steps"):
             MultiObjectRearrangeEnv(2, max_episode_steps=0)
+        with pytest.raises(ValueError, match="chain_episodes"):
+            MultiObjectRearrangeEnv(2, chain_episodes=0)
         with pytest.raises(ValueError, match="control_tol"):
             MultiObjectRearrangeEnv(2, control_labels=True, control_tol=-1.0)
         with pytest.raises(ValueError, match="control_gate_distance"):

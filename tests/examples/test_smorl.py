@@ -50,9 +50,9 @@ def one_thread():
         ],
         ["--policy", "flat"],
         ["--policy", "attention", "--aggregation", "concat"],
-        ["--policy", "attention", "--hand-start", "random"],
+        ["--policy", "attention", "--hand-start", "random", "--chain-subgoals", "0"],
     ],
-    ids=["attention", "attention-push-ood", "flat", "concat-ablation", "random-hand-start"],
+    ids=["attention", "attention-push-ood", "flat", "concat-ablation", "random-hand-chained"],
 )
 def test_smoke_run_of_each_mode(extra, tmp_path):
     logdir = tmp_path / "run"
@@ -70,6 +70,12 @@ def test_smoke_run_of_each_mode(extra, tmp_path):
     for name in ("progress.png", "config.json", "command.txt", "summary.json"):
         assert (logdir / name).exists()
     assert (logdir / "checkpoint" / "state.pt").exists()
+
+
+def test_chain_subgoals_default_is_one_composition():
+    cfg = example.parse_config(["--n-objects", "3", "--chain-subgoals", "0"])
+    assert example.chain_subgoals(cfg) == 5  # 2 N - 1 attempts
+    assert example.chain_subgoals(example.parse_config(["--chain-subgoals", "2"])) == 2
 
 
 def _final_state(logdir: Path):
@@ -111,6 +117,7 @@ def test_bad_input_is_refused_before_anything_is_written(tmp_path):
         ["--warmup-policy", "scripted"],
         ["--aggregation", "sum"],
         ["--hand-start", "corner"],
+        ["--chain-subgoals", "-1"],
         ["--aggregation", "concat", "--policy", "flat"],
         ["--aggregation", "concat", "--n-objects", "2", "--eval-n-objects", "3"],
     ):

@@ -139,6 +139,14 @@ class MultiObjectRearrangeEnv(EnvBase):
             the pucks off the table: a reset took ~21 ms instead of ~1.1 ms here, about eight
             env steps (``benchmarks/results/multi_object_rearrange_reset.json``). For training goal-conditioned policies that must also act from where an
             earlier sub-goal left the arm (SMORL's evaluation by composition).
+        chain_episodes: episodes that share one physical reset, >= 1 (default 1: every reset
+            restores the start pose). With ``k > 1`` a reset that follows a truncated episode
+            keeps the arm and the pucks where that episode left them (velocities included) and
+            samples only new goals, away from the pucks' current positions; after ``k``
+            episodes in a row, after a terminated episode, or on a reset in mid-episode, the
+            next reset is a full one. For training sub-goal policies from the states that
+            earlier sub-goals leave behind, as SMORL's evaluation by composition meets them
+            (``k = 2 N - 1`` episodes of ``H`` steps are one composition's worth).
         action_mode: ``"xy"``: 2-d action in [-1, 1] moving the gripper by
             ``action * action_scale`` in the table plane; the gripper is held at puck height
             and its fingers closed (as in SMORL). ``"full"``: the 4-d Fetch action (dx, dy, dz,
@@ -229,6 +237,7 @@ class MultiObjectRearrangeEnv(EnvBase):
         mode: Literal["rearrange", "push"] = "rearrange",
         action_mode: Literal["xy", "full"] = "xy",
         hand_start: Literal["fixed", "random"] = "fixed",
+        chain_episodes: int = 1,
         from_pixels: bool = False,
         segmentation: bool = False,
         goal_pixels: bool | None = None,
@@ -280,6 +289,7 @@ class MultiObjectRearrangeEnv(EnvBase):
         image_size = check_image_size("image_size", image_size)
         if max_episode_steps is not None:
             max_episode_steps = check_int("max_episode_steps", max_episode_steps, minimum=1)
+        chain_episodes = check_int("chain_episodes", chain_episodes, minimum=1)
         distance_threshold = check_number(
             "distance_threshold", distance_threshold, positive=True, unit="(metres)"
         )
@@ -309,6 +319,7 @@ class MultiObjectRearrangeEnv(EnvBase):
         self.mode = mode
         self.action_mode = action_mode
         self.hand_start = hand_start
+        self.chain_episodes = chain_episodes
         self.from_pixels = bool(from_pixels)
         self.segmentation = bool(segmentation)
         self.goal_pixels = bool(goal_pixels)
@@ -365,6 +376,8 @@ class MultiObjectRearrangeEnv(EnvBase):
         self._rng = np.random.default_rng()
         self._steps = 0
         self._needs_reset = True
+        self._chained = 0  # episodes since the last full reset, less one
+        self._truncated = False  # the last step truncated the episode (and did not terminate)
         self._goal = np.zeros((self.n_objects, 2))
         self._goal_images: dict[str, torch.Tensor] = {}
         self._check_layouts_fit()
@@ -613,11 +626,21 @@ class MultiObjectRearrangeEnv(EnvBase):
         return td
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        layout = self._sample_layout(self._rng)
-        if layout is None:  # the construction check makes this very unlikely
-            raise RuntimeError(self._no_layout_message())
-        start, self._goal, hand = layout
-        self.sim.reset(start, hand_xy=None if self.hand_start == "fixed" else hand)
+        goal = None
+        if self._truncated and self._chained + 1 < self.chain_episodes:
+            # chain_episodes: go on from where the truncated episode left the scene
+            goal = self._sample_xy(self._rng, away_from=self.sim.object_xy())
+        if goal is not None:
+            self._goal = goal
+            self._chained += 1
+        else:
+            layout = self._sample_layout(self._rng)
+            if layout is None:  # the construction check makes this very unlikely
+                raise RuntimeError(self._no_layout_message())
+            start, self._goal, hand = layout
+            self.sim.reset(start, hand_xy=None if self.hand_start == "fixed" else hand)
+            self._chained = 0
+        self._truncated = False
         self._steps = 0
         self._needs_reset = False
         self._render_goal()
@@ -671,6 +694,7 @@ class MultiObjectRearrangeEnv(EnvBase):
             reward = 0.0 if success else -1.0
         terminated = success and self.terminate_on_success
         truncated = self._steps >= self.max_episode_steps
+        self._truncated = truncated and not terminated
         dev = self.device
         td.set("reward", torch.tensor([reward], dtype=torch.float32, device=dev))
         td.set("terminated", torch.tensor([terminated], device=dev))
@@ -680,6 +704,7 @@ class MultiObjectRearrangeEnv(EnvBase):
 
     def _set_seed(self, seed: int | None) -> None:
         self._rng = np.random.default_rng(seed)
+        self._truncated = False  # the next reset is a full one
 
     def close(self, *, raise_if_closed: bool = True) -> None:
         """Free the renderer's GL context, then close the env."""
