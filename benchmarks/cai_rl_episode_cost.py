@@ -445,17 +445,34 @@ def model_curve(example, args) -> dict:
     8e-4, betas (0.9, 0.9), batches of 500 drawn uniformly with replacement) on episodes 0-199,
     as at the schedule's first call (which takes 40,000 steps), and the mean NLL (model in eval
     mode) is read on episodes 0-199 and on the unseen episodes 200-319 along the way.
+
+    With ``--curve-detection-episodes N`` the influence detection of the model is read at the
+    same marks: CAI (``CAIScorer``, K = 32 as in the example) on ``N`` random and ``N`` scripted
+    pick-and-place FetchPickAndPlace episodes with counterfactual control labels
+    (:func:`~torchrl_oc.cai.datasets.make_fetch_detection_data`, seed 1000), AUC / AP against
+    the labels, on all of them and on the random ones (the kind of data the model trains on).
     """
     import torch
 
+    from torchrl_oc.cai import CAIScorer
+    from torchrl_oc.cai.datasets import make_fetch_detection_data
+    from torchrl_oc.cai.evaluation import evaluate_influence_detection
     from torchrl_oc.modules import GaussianTransitionModel
     from torchrl_oc.objectives import TransitionModelLoss
     from torchrl_oc.utils.run_dir import load_checkpoint
 
     env = example.make_env("FetchPickAndPlace")
+    action_spec = env.action_spec
     cfg = example.parse_config(["--variant", "all", "--logdir", str(args.logdir / "curve")])
     agent = example.Agent(cfg, env)
     env.close()
+    labelled = None
+    if args.curve_detection_episodes:
+        n = args.curve_detection_episodes
+        labelled = make_fetch_detection_data(
+            "FetchPickAndPlace", num_random_episodes=n, num_scripted_episodes=n, seed=1000
+        ).reshape(-1)
+        labelled["random"] = ~labelled["scripted"].reshape(-1)
     load_checkpoint(args.model_curve, {"replay_buffer": agent.rb})
     torch.manual_seed(0)
     model = GaussianTransitionModel(25, 4, 3, variance_head=cfg.cai_variance_head)
@@ -474,6 +491,18 @@ def model_curve(example, args) -> dict:
         loss.train()
         return value
 
+    def detection() -> dict:
+        loss.eval()
+        scorer = CAIScorer(model, action_spec, num_samples=cfg.cai_samples, seed=0)
+        with torch.no_grad():
+            scored = scorer(labelled.clone())
+        loss.train()
+        out = {}
+        for subset, mask in (("all", None), ("random", "random")):
+            m = evaluate_influence_detection(scored, {"cai": "cai_score"}, mask_key=mask)["cai"]
+            out[subset] = {"auc": m["auc"], "ap": m["ap"], "positive_rate": m["positive_rate"]}
+        return out
+
     marks = sorted(
         {m for m in (625, 1250, 2500, 5000, 10000, 20000, 40000) if m <= args.curve_steps}
     )
@@ -488,12 +517,19 @@ def model_curve(example, args) -> dict:
         opt.step()
         if step in marks:
             curve.append({"steps": step, "train_nll": nll(train), "held_out_nll": nll(held_out)})
+            if labelled is not None:
+                curve[-1]["detection"] = detection()
             print(curve[-1], flush=True)
     return {
         "checkpoint": str(args.model_curve),
         "train_transitions": split,
         "held_out_transitions": len(held_out),
         "schedule_first_call_steps": agent.cai.schedule.at(cfg.warmup_episodes - 1)[1],
+        "detection_episodes": {
+            "random": args.curve_detection_episodes,
+            "scripted": args.curve_detection_episodes,
+            "seed": 1000,
+        },
         "curve": curve,
         "wall_s": time.perf_counter() - start,
     }
@@ -641,6 +677,13 @@ def main() -> None:
         help="only add the held-out NLL curve of a fresh model on this checkpoint's buffer",
     )
     parser.add_argument("--curve-steps", type=int, default=20000)
+    parser.add_argument(
+        "--curve-detection-episodes",
+        type=int,
+        default=0,
+        help="with --model-curve: also read CAI detection on this many random and scripted "
+        "labelled episodes at each mark",
+    )
     parser.add_argument(
         "--current-first", action="store_true", help="measure this tree before the baseline"
     )
