@@ -138,6 +138,9 @@ def cai_rl() -> list[str]:
         if run["variant"] not in ("her", "per"):
             precision = "bf16" if run.get("cai_bf16", True) else "fp32"
             steps = "paper" if mult < 0 else f"{mult:g}"
+            initial = run.get("cai_multiplier_initial", 8.0)
+            if initial != 8.0:  # the reference's first call: 8 updates per transition
+                steps += f" (first x{initial:g})"
             cai = f"x{steps} {precision} {run.get('cai_variance_head', 'shared')}"
         targets = "per update" if run.get("target_update") == "update" else "per episode"
         episodes = f"{run['episodes']}" + (
@@ -153,7 +156,8 @@ def cai_rl() -> list[str]:
     lines += [
         "",
         "_CAI model_: model updates per new transition after the first training call (REFERENCE "
-        "gives 4 for `all` / `act` and 2 otherwise; the authors' released CAI-all config uses 2), "
+        "gives 4 for `all` / `act` and 2 otherwise; the authors' released CAI-all config uses 2; "
+        "x8 at the first call unless marked), "
         "the training precision, and the variance head (`shared`, or the release's spectral-norm "
         "head, `spectral`). _targets_: soft target updates after every DDPG update (the "
         "release) or once per episode. "
@@ -162,6 +166,65 @@ def cai_rl() -> list[str]:
         "training and rescoring, evaluation), measured while two or three runs shared the 2 cores.",
         "",
     ]
+    return lines
+
+
+def cai_episode_cost(name: str = "cai_rl_episode_cost.json") -> list[str]:
+    data = _load(name)
+    if data is None:
+        return _missing(name)
+    lines = []
+    summary = data.get("summary_projected_s_per_episode")
+    if summary:
+        cur = summary["current"]
+        her, cai = cur["her"], cur["all"]
+        top = sorted(cai["phases"].items(), key=lambda kv: -kv[1])[:4]
+        phases = ", ".join(f"{k} {v:.2f} s" for k, v in top)
+        extra = " ".join(data.get("extra_options", [])) or "none"
+        lines += [
+            f"**CAI-all episode cost** (`examples/cai_ddpg_her.py` release config, options beyond "
+            f"it: {extra}; {data['torch_threads']} thread; the slice's phases projected to "
+            f"{data['rounds'][-1]['runs']['current']['all']['projected_episodes']:,} episodes, "
+            f"mean of {summary['rounds']} rounds), `{data['command']}`: HER {her['total']:.2f} s "
+            f"per episode, CAI-all {cai['total']:.2f} s = {cur['all_over_her']:.2f}x (goal <= "
+            f"2x); CAI-all's largest phases: {phases}.",
+            "",
+        ]
+    curve = data.get("model_curve")
+    if curve:
+        has_detection = any("detection" in row for row in curve["curve"])
+        head = "| model steps | train NLL | held-out NLL |"
+        rule = "|---|---|---|"
+        if has_detection:
+            head += " CAI AUC / AP (all labelled) | CAI AUC / AP (random episodes) |"
+            rule += "---|---|"
+        lines += [
+            f"**CAI model against its gradient steps** (a fresh model of the example trained on "
+            f"the first {curve['train_transitions']:,} transitions of a CAI-all run, as at the "
+            f"schedule's first call, which takes {curve['schedule_first_call_steps']:,} steps; "
+            f"held out: the next {curve['held_out_transitions']:,})"
+            + (
+                f"; detection on {curve['detection_episodes']['random']} random and "
+                f"{curve['detection_episodes']['scripted']} scripted labelled FetchPickAndPlace "
+                "episodes"
+                if has_detection
+                else ""
+            )
+            + f", `{curve['command']}`:",
+            "",
+            head,
+            rule,
+        ]
+        for row in curve["curve"]:
+            line = f"| {row['steps']:,} | {row['train_nll']:.2f} | {row['held_out_nll']:.2f} |"
+            if has_detection:
+                d = row["detection"]
+                line += (
+                    f" {d['all']['auc']:.3f} / {d['all']['ap']:.3f} |"
+                    f" {d['random']['auc']:.3f} / {d['random']['ap']:.3f} |"
+                )
+            lines.append(line)
+        lines.append("")
     return lines
 
 
@@ -532,6 +595,7 @@ def render() -> str:
         variance_head,
         sampler_speed,
         cai_rl,
+        cai_episode_cost,
         object_discovery,
         smorl,
         smorl_eval_traces,
