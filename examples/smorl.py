@@ -184,7 +184,10 @@ class Config:
     chain_subgoals: int = 1
     """training episodes (sub-goals) per physical reset (MultiObjectRearrange's chain_episodes):
     above 1 a new sub-goal goes on from where the last one left the arm and the pucks, as the
-    later attempts of evaluation by composition do; 0: 2N - 1, one composition's worth"""
+    later attempts of evaluation by composition do; 0: 2N - 1, one composition's worth. On 2
+    objects at 70k env steps it did worse than fixed resets (final distance 1.05 of passive
+    against 0.78; 89 % of evaluation attempts stalled against 67 %,
+    benchmarks/results/smorl/README.md)"""
     action_scale: float = 0.1
     """metres of gripper motion per unit action (MultiObjectRearrange's own default is Fetch's
     0.05; the SMORL release's Sawyer moves 0.1; at 0.05 random actions move a puck in half as
