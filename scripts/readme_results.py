@@ -180,12 +180,15 @@ def cai_episode_cost(name: str = "cai_rl_episode_cost.json") -> list[str]:
         her, cai = cur["her"], cur["all"]
         top = sorted(cai["phases"].items(), key=lambda kv: -kv[1])[:4]
         phases = ", ".join(f"{k} {v:.2f} s" for k, v in top)
-        extra = " ".join(data.get("extra_options", [])) or "none"
+        extra = " ".join(data.get("extra_options", []))
+        extra = f"`{extra}`" if extra else "none"
+        rounds = summary["rounds"]
         lines += [
             f"**CAI-all episode cost** (`examples/cai_ddpg_her.py` release config, options beyond "
             f"it: {extra}; {data['torch_threads']} thread; the slice's phases projected to "
             f"{data['rounds'][-1]['runs']['current']['all']['projected_episodes']:,} episodes, "
-            f"mean of {summary['rounds']} rounds), `{data['command']}`: HER {her['total']:.2f} s "
+            f"{'mean of ' if rounds > 1 else ''}{rounds} round{'s' if rounds > 1 else ''}, "
+            f"HER and CAI-all in the same run), `{data['command']}`: HER {her['total']:.2f} s "
             f"per episode, CAI-all {cai['total']:.2f} s = {cur['all_over_her']:.2f}x (goal <= "
             f"2x); CAI-all's largest phases: {phases}.",
             "",
@@ -226,6 +229,11 @@ def cai_episode_cost(name: str = "cai_rl_episode_cost.json") -> list[str]:
             lines.append(line)
         lines.append("")
     return lines
+
+
+def cai_episode_cost_cheap() -> list[str]:
+    """The same projection for the cheaper model schedule (8x fewer model updates)."""
+    return cai_episode_cost("cai_rl_episode_cost_cheap.json")
 
 
 def sampler_speed() -> list[str]:
@@ -596,6 +604,7 @@ def render() -> str:
         sampler_speed,
         cai_rl,
         cai_episode_cost,
+        cai_episode_cost_cheap,
         object_discovery,
         smorl,
         smorl_eval_traces,
