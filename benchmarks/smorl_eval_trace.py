@@ -18,12 +18,12 @@ deterministic policy can rest in a state it does not leave), written to
 - per attempt (ground-truth slots, where sub-goal k is puck k): the goal puck's distance before
   and after, the share of attempts that end with it solved (< the run's ``solved_threshold``),
   that leave it where it was (moved < 5 mm: stalled), that end with the gripper at its box's
-  edge (within 5 mm of ``HAND_LOW`` / ``HAND_HIGH``), the other pucks' mean change of distance,
+  edge (within 5 mm of the env's ``hand_range`` box), the other pucks' mean change of distance,
   and the share of attempts that push an already solved other puck out of its threshold; also
   per attempt order (first, second, ...);
 - per puck and episode: the share solved at some point of the episode and at its end, and the
-  share that end against the table's rims (within 1 cm of the rim, where the gripper, which
-  stops 5 cm inside the edges, can no longer get behind them);
+  share that end against the rims (within 1 cm of the env's ``rim_range``; with the default
+  workspace the gripper, which stops 5 cm inside them, can no longer get behind such a puck);
 - the same episodes' final / passive ratio, as in ``progress.csv``.
 """
 
@@ -39,13 +39,7 @@ from pathlib import Path
 import torch
 from torchrl.envs import ExplorationType
 
-from torchrl_oc.envs._rearrange_scene import (
-    HAND_HIGH,
-    HAND_LOW,
-    PUCK_RADIUS,
-    TABLE_CENTER,
-    TABLE_HALF_EXTENT,
-)
+from torchrl_oc.envs._rearrange_scene import PUCK_RADIUS, TABLE_CENTER
 
 ROOT = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location(
@@ -56,10 +50,10 @@ _spec.loader.exec_module(ood)
 example = ood.example
 
 
-def attempt_stats(trace, states, threshold: float) -> list[dict]:
-    """One row per attempt (skipped visits left out) from a composer episode."""
-    hand_low = torch.as_tensor(HAND_LOW[:2], dtype=torch.float32)
-    hand_high = torch.as_tensor(HAND_HIGH[:2], dtype=torch.float32)
+def attempt_stats(trace, states, threshold: float, sim) -> list[dict]:
+    """One row per attempt (skipped visits left out) from a composer episode in ``sim``."""
+    hand_low = torch.as_tensor(sim.hand_low[:2], dtype=torch.float32)
+    hand_high = torch.as_tensor(sim.hand_high[:2], dtype=torch.float32)
     rows = []
     for i, (goal, steps, skipped) in enumerate(trace):
         if skipped:
@@ -89,10 +83,10 @@ def attempt_stats(trace, states, threshold: float) -> list[dict]:
     return rows
 
 
-def at_rim(pucks: torch.Tensor) -> torch.Tensor:
-    """``[N]`` bool: pucks within 1 cm of the rims (centre within radius + 1 cm of an edge)."""
+def at_rim(pucks: torch.Tensor, sim) -> torch.Tensor:
+    """``[N]`` bool: pucks within 1 cm of ``sim``'s rims (centre within radius + 1 cm of one)."""
     center = torch.as_tensor(TABLE_CENTER, dtype=torch.float32)
-    half = torch.as_tensor(TABLE_HALF_EXTENT, dtype=torch.float32)
+    half = torch.as_tensor(sim.rim_range, dtype=torch.float32)
     gap = half - (pucks[..., :2] - center).abs() - PUCK_RADIUS
     return (gap < 0.01).any(-1)
 
@@ -133,6 +127,7 @@ def main() -> None:
         sys.exit("The per-puck attribution needs ground-truth slots (sub-goal k = puck k).")
     evaluator = example.Evaluator(dataclasses.replace(cfg, eval_episodes=1), agent)
     composer = evaluator.composer
+    sim = evaluator.env.base_env.sim
     exploration = ExplorationType.RANDOM if args.stochastic else ExplorationType.DETERMINISTIC
     rows, ever, final, rim, initial_d, final_d = [], [], [], [], [], []
     for episode in range(args.episodes):
@@ -140,11 +135,11 @@ def main() -> None:
         torch.manual_seed(cfg.seed + 10**6 + args.seed + episode)
         evaluator(args.seed + episode, exploration)
         states = composer.last_states
-        rows += attempt_stats(composer.last_trace, states, cfg.solved_threshold)
+        rows += attempt_stats(composer.last_trace, states, cfg.solved_threshold, sim)
         distances = torch.stack([state["object_distance"].float() for state in states])
         ever.append((distances < cfg.solved_threshold).any(0).float().mean().item())
         final.append((distances[-1] < cfg.solved_threshold).float().mean().item())
-        rim.append(at_rim(states[-1]["slots", "where"][1:]).float().mean().item())
+        rim.append(at_rim(states[-1]["slots", "where"][1:], sim).float().mean().item())
         initial_d.append(distances[0].mean().item())
         final_d.append(distances[-1].mean().item())
     evaluator.close()

@@ -16,7 +16,8 @@ finished run, ``ood.json`` of ``benchmarks/smorl_eval_ood.py``, ``eval_trace.jso
 ``benchmarks/smorl_training_subgoals.py`` where present) to ``benchmarks/results/smorl/<representation>_<policy>_<n>obj/seed<k>/`` (the
 folder name comes from the run's ``config.json``; ``_h<H>`` is added for a ``--horizon`` other
 than the mode's default, ``_concat`` for the no-attention ablation (``--aggregation concat``), ``_handrandom`` for
-``--hand-start random``, ``_chain`` (``_chain<k>``) for ``--chain-subgoals 0`` (``k``),
+``--hand-start random``, ``_reachable`` for ``--workspace reachable``, ``_chain`` (``_chain<k>``) for
+``--chain-subgoals 0`` (``k``),
 ``_<k>k`` for a budget other than the first runs' 30,000 env steps, and ``_eval<m>obj`` when it
 was evaluated on another number of objects), draws one overlay PNG per number of training
 objects with the
@@ -60,6 +61,8 @@ def run_name(config: dict) -> str:
         name += f"_{config['aggregation']}"
     if config.get("hand_start", "fixed") != "fixed":
         name += f"_hand{config['hand_start']}"
+    if config.get("workspace", "table") != "table":
+        name += f"_{config['workspace']}"
     chain = int(config.get("chain_subgoals", 1))
     if chain != 1:  # training sub-goals per physical reset; 0: 2N - 1
         name += "_chain" if chain == 0 else f"_chain{chain}"

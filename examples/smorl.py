@@ -90,6 +90,11 @@ MODES = ("rearrange", "push")
 WARMUP_POLICIES = ("policy", "random")
 AGGREGATIONS = ("attention", "concat")
 HAND_STARTS = ("fixed", "random")
+#: --workspace: MultiObjectRearrange's hand_range / rim_range (None: the env's defaults)
+WORKSPACES = {
+    "table": {"hand_range": None, "rim_range": None},
+    "reachable": {"hand_range": (0.25, 0.35), "rim_range": (0.20, 0.30)},
+}
 COLUMNS = (
     "env_steps",
     "avg_final_distance",
@@ -188,6 +193,11 @@ class Config:
     objects at 70k env steps it did worse than fixed resets (final distance 1.05 of passive
     against 0.78; 89 % of evaluation attempts stalled against 67 %,
     benchmarks/results/smorl/README.md)"""
+    workspace: str = "table"
+    """table: the env's default geometry (the pucks' rims at the table edges, the gripper's box
+    5 cm inside them, so a puck at a rim cannot be pushed back); reachable: rims 5 cm inside
+    the edges and the gripper's box 5 cm outside the rims, so the gripper can get behind any
+    puck, as in the SMORL release's env, which keeps its pucks inside the hand's box"""
     action_scale: float = 0.1
     """metres of gripper motion per unit action (MultiObjectRearrange's own default is Fetch's
     0.05; the SMORL release's Sawyer moves 0.1; at 0.05 random actions move a puck in half as
@@ -249,6 +259,7 @@ def check_config(cfg: Config, parser) -> None:
         ("warmup_policy", WARMUP_POLICIES),
         ("aggregation", AGGREGATIONS),
         ("hand_start", HAND_STARTS),
+        ("workspace", tuple(WORKSPACES)),
     ):
         if getattr(cfg, name) not in valid:
             parser.error(
@@ -321,6 +332,11 @@ def chain_subgoals(cfg: Config) -> int:
     return cfg.chain_subgoals or 2 * cfg.n_objects - 1
 
 
+def env_options(cfg: Config) -> dict:
+    """The ``MultiObjectRearrange`` options of training and evaluation envs alike."""
+    return {"action_scale": cfg.action_scale, **WORKSPACES[cfg.workspace]}
+
+
 def episode_steps(cfg: Config) -> int:
     """Training episode length: one sub-goal (attention) or ``--flat-episode-steps``."""
     return horizon(cfg) if cfg.policy == "attention" else cfg.flat_episode_steps
@@ -343,7 +359,7 @@ def make_flat_env(
         n_objects=n_objects,
         mode=cfg.mode,
         action_mode="xy",
-        action_scale=cfg.action_scale,
+        **env_options(cfg),
         max_episode_steps=max_episode_steps,
         hand_start=hand_start,
         chain_episodes=chain_episodes,
@@ -532,7 +548,7 @@ def pretrain_data(cfg: Config) -> dict:
             representation=cfg.representation,
             encoder=cfg.encoder or None,
             max_episode_steps=horizon(cfg),
-            action_scale=cfg.action_scale,
+            **env_options(cfg),
             hand_start=cfg.hand_start,
         )
         td = random_rollout(env, cfg.pretrain_steps, seed)
@@ -564,7 +580,7 @@ def train_env_factory(cfg: Config, agent: Agent):
         representation=cfg.representation,
         encoder=cfg.encoder or None,
         max_episode_steps=horizon(cfg),
-        action_scale=cfg.action_scale,
+        **env_options(cfg),
         hand_start=cfg.hand_start,
         chain_episodes=chain_subgoals(cfg),
         density=agent.density,
@@ -611,7 +627,7 @@ class Evaluator:
                 representation=cfg.representation,
                 encoder=cfg.encoder or None,
                 max_episode_steps=self.max_steps,
-                action_scale=cfg.action_scale,
+                **env_options(cfg),
             )
             slots = self.env.transform[0]
             if cfg.representation == "gt":

@@ -18,6 +18,7 @@ from torchrl_oc.envs._rearrange_scene import (
     HAND_START_XY,
     PUCK_RADIUS,
     PUSH_STARTS,
+    TABLE_CENTER,
     TOP_VIEW_CENTER,
     TOP_VIEW_EXTENT,
 )
@@ -222,6 +223,33 @@ class TestResetAndSeeding:
         grips = np.stack(grips)
         assert grips.std(0).min() > 0.05  # spread over the box, not at the fixed start
         assert np.linalg.norm(grips - HAND_START_XY, axis=-1).max() > 0.1
+        env.close()
+
+    @pytest.mark.parametrize(
+        "hand_range, rim_range, freed",
+        [(None, None, False), ((0.25, 0.35), (0.2, 0.3), True)],
+    )
+    def test_puck_at_a_rim_reachable_from_behind(self, hand_range, rim_range, freed):
+        """With rims inside the gripper's box the gripper gets behind a puck at a rim."""
+        env = MultiObjectRearrangeEnv(
+            1, hand_range=hand_range, rim_range=rim_range, max_episode_steps=100
+        )
+        env.set_seed(0)
+        td = env.reset()
+        start_x = TABLE_CENTER[0] + env.rim_range[0] - PUCK_RADIUS  # against the +x rim
+        env.sim.set_object_xy(np.array([[start_x, TABLE_CENTER[1]]]))
+        # around the puck: +y, +x as far as the box allows, -y back to the puck's y, then -x
+        for action, steps in (((0, 1), 6), ((1, 0), 25), ((0, -1), 6), ((-1, 0), 5)):
+            for _ in range(steps):
+                td = env.step(td.set("action", torch.tensor(action, dtype=torch.float32)))
+                td = td["next"].clone()
+        grip_high = env.sim.hand_high[:2]
+        np.testing.assert_allclose(grip_high, TABLE_CENTER + env.hand_range)
+        pushed_back = start_x - td["achieved_goal"][0, 0].item()
+        if freed:
+            assert pushed_back > 0.05, pushed_back
+        else:  # the gripper stops 5 cm inside the table edge, in front of the puck
+            assert pushed_back < 0.03, pushed_back
         env.close()
 
     def test_chain_episodes(self):
@@ -562,6 +590,16 @@ class TestBadArgs:
             ({"object_range": (0.1, -0.1)}, r"object_range\[1\] must be >= 0"),
             ({"object_range": (0.1, float("nan"))}, r"object_range\[1\] must be a finite"),
             ({"object_range": (0.3, 0.2)}, "object_range=.* puts pucks off the table"),
+            (
+                {"object_range": (0.15, 0.25), "rim_range": (0.15, 0.3)},
+                r"across its rims; the largest is \(0\.115, 0\.265\)",
+            ),
+            ({"rim_range": (0.3, 0.3)}, r"rim_range=\(0\.3, 0\.3\) puts the rims off the table"),
+            ({"rim_range": 0.2}, r"rim_range must be a pair \(x, y\)"),
+            ({"rim_range": (0.2, 0.0)}, r"rim_range\[1\] must be > 0"),
+            ({"hand_range": (0.15, 0.3)}, r"hand_range=\(0\.15, 0\.3\) is outside what the arm"),
+            ({"hand_range": (0.25, 0.5)}, r"y at most 0\.40"),
+            ({"hand_range": (0.25, float("nan"))}, r"hand_range\[1\] must be a finite"),
             ({"control_tol": float("nan")}, "control_tol must be a finite number"),
         ],
     )

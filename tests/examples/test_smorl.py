@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -50,9 +51,24 @@ def one_thread():
         ],
         ["--policy", "flat"],
         ["--policy", "attention", "--aggregation", "concat"],
-        ["--policy", "attention", "--hand-start", "random", "--chain-subgoals", "0"],
+        [
+            "--policy",
+            "attention",
+            "--hand-start",
+            "random",
+            "--chain-subgoals",
+            "0",
+            "--workspace",
+            "reachable",
+        ],
     ],
-    ids=["attention", "attention-push-ood", "flat", "concat-ablation", "random-hand-chained"],
+    ids=[
+        "attention",
+        "attention-push-ood",
+        "flat",
+        "concat-ablation",
+        "random-hand-chained-reachable",
+    ],
 )
 def test_smoke_run_of_each_mode(extra, tmp_path):
     logdir = tmp_path / "run"
@@ -76,6 +92,18 @@ def test_chain_subgoals_default_is_one_composition():
     cfg = example.parse_config(["--n-objects", "3", "--chain-subgoals", "0"])
     assert example.chain_subgoals(cfg) == 5  # 2 N - 1 attempts
     assert example.chain_subgoals(example.parse_config(["--chain-subgoals", "2"])) == 2
+
+
+def test_workspace_reaches_every_env():
+    cfg = example.parse_config(["--workspace", "reachable", "--policy", "flat"])
+    env = example.make_flat_env(cfg, 2, 10)
+    sim = env.base_env.sim
+    np.testing.assert_allclose(sim.rim_range, (0.20, 0.30))
+    np.testing.assert_allclose(sim.hand_high[:2] - sim.hand_low[:2], (0.50, 0.70))
+    env.close()
+    default = example.make_flat_env(example.parse_config([]), 2, 10)
+    np.testing.assert_allclose(default.base_env.sim.rim_range, (0.25, 0.35))
+    default.close()
 
 
 def _final_state(logdir: Path):
@@ -118,6 +146,7 @@ def test_bad_input_is_refused_before_anything_is_written(tmp_path):
         ["--aggregation", "sum"],
         ["--hand-start", "corner"],
         ["--chain-subgoals", "-1"],
+        ["--workspace", "huge"],
         ["--aggregation", "concat", "--policy", "flat"],
         ["--aggregation", "concat", "--n-objects", "2", "--eval-n-objects", "3"],
     ):

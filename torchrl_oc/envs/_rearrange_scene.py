@@ -67,6 +67,12 @@ HAND_PUSH_Z = 0.43
 #: the table (the rims along the edges stop it there).
 HAND_LOW = np.array([1.10, 0.45, 0.415])
 HAND_HIGH = np.array([1.50, 1.05, 0.75])
+#: Half extents (x, y) of that box around ``TABLE_CENTER``: the default ``hand_range``.
+HAND_RANGE = (HAND_HIGH[:2] - HAND_LOW[:2]) / 2
+#: The largest ``hand_range``: driven to the corners of a wider box at the push height, the
+#: grip site reached x 1.01-1.58 and y 0.35-1.15. From (0.27, 0.37) on the gripper can get
+#: behind a puck resting against any rim (the rims stop pucks only, not the robot).
+MAX_HAND_RANGE = np.array([0.28, 0.40])
 #: Side of the square seen by the orthographic camera ``"top"`` (metres), centred on
 #: xy (1.28, 0.75): the table (x 1.05-1.55, y 0.4-1.1) and the robot's base at the top.
 TOP_VIEW_EXTENT = 0.74
@@ -81,7 +87,11 @@ _ASSETS = os.path.join(os.path.dirname(gymnasium_robotics.__file__), "envs", "as
 
 
 def build_rearrange_spec(
-    n_objects: int, *, actuated_fingers: bool = False, offscreen_size: int = 64
+    n_objects: int,
+    *,
+    actuated_fingers: bool = False,
+    offscreen_size: int = 64,
+    rim_range: Sequence[float] | None = None,
 ) -> mujoco.MjSpec:
     """Build the ``MjSpec`` of the scene: Fetch, table, ``n_objects`` pucks, camera ``"top"``.
 
@@ -90,6 +100,8 @@ def build_rearrange_spec(
         actuated_fingers: start from ``pick_and_place.xml`` (two position actuators on the
             fingers) instead of ``push.xml`` (passive fingers).
         offscreen_size: minimum offscreen framebuffer width and height in pixels.
+        rim_range: half extents (x, y) in metres of the rectangle, centred on the table, whose
+            edges carry the puck-only rims; ``None``: the table's edges.
 
     Returns:
         the uncompiled spec; ``spec.compile()`` gives the ``MjModel``.
@@ -121,6 +133,8 @@ def build_rearrange_spec(
         conaffinity=0,
         group=3,
     )
+    if rim_range is not None:
+        hx, hy = (float(v) for v in rim_range)
     rim_half_height, t = 0.03, 0.02  # rim half height and half thickness
     for name, pos, size in (
         ("rim_x_low", [cx - hx - t, cy, 0.0], [t, hy + 2 * t, rim_half_height]),
@@ -204,6 +218,11 @@ class RearrangeSim:
         action_scale: metres of gripper displacement per unit action (Fetch: 0.05).
         n_substeps: MuJoCo steps of 0.002 s per control step (Fetch: 20).
         offscreen_size: minimum offscreen framebuffer size for rendering.
+        hand_range: half extents (x, y) in metres of the box around the table centre that
+            the gripper target is clipped to; ``None``: ``HAND_RANGE`` (0.20, 0.30), 5 cm
+            inside the table edges. Checked by :class:`MultiObjectRearrangeEnv`.
+        rim_range: half extents (x, y) in metres of the rectangle whose edges carry the
+            puck-only rims; ``None``: ``TABLE_HALF_EXTENT``, the table's edges.
 
     The observation vector (:meth:`observation`, length ``10 + 6 * n_objects``) is laid out as
     :func:`observation_slices` describes: gripper position (3), gripper linear velocity * dt
@@ -232,15 +251,26 @@ class RearrangeSim:
         action_scale: float = 0.05,
         n_substeps: int = 20,
         offscreen_size: int = 64,
+        hand_range: Sequence[float] | None = None,
+        rim_range: Sequence[float] | None = None,
     ) -> None:
         if action_mode not in ("xy", "full"):
             raise ValueError(f"action_mode must be 'xy' or 'full', got {action_mode!r}.")
         self.n_objects = n_objects
         self.action_mode = action_mode
         self.action_scale = float(action_scale)
+        half = HAND_RANGE if hand_range is None else np.asarray(hand_range, dtype=np.float64)
+        #: the box the gripper target is clipped to (x, y, z)
+        self.hand_low = np.array([*(TABLE_CENTER - half), HAND_LOW[2]])
+        self.hand_high = np.array([*(TABLE_CENTER + half), HAND_HIGH[2]])
         self.n_substeps = int(n_substeps)
+        #: half extents (x, y) of the rectangle whose edges carry the puck-only rims
+        self.rim_range = TABLE_HALF_EXTENT.copy() if rim_range is None else np.asarray(rim_range)
         self.model = build_rearrange_spec(
-            n_objects, actuated_fingers=action_mode == "full", offscreen_size=offscreen_size
+            n_objects,
+            actuated_fingers=action_mode == "full",
+            offscreen_size=offscreen_size,
+            rim_range=self.rim_range,
         ).compile()
         self.data = mujoco.MjData(self.model)
         self.dt = self.n_substeps * self.model.opt.timestep
@@ -385,7 +415,7 @@ class RearrangeSim:
             target += action[:3] * self.action_scale
             # gymnasium-robotics: both fingers get the same position control
             d.ctrl[:] = d.qpos[self._finger_qpos] + action[3]
-        target = np.clip(target, HAND_LOW, HAND_HIGH)
+        target = np.clip(target, self.hand_low, self.hand_high)
         # mujoco_utils.mocap_set_action: mocap reset onto the welded body, then displaced
         d.mocap_pos[0] = d.xpos[self._gripper_body] + (target - grip)
         d.mocap_quat[0] = [1.0, 0.0, 1.0, 0.0]

@@ -65,9 +65,9 @@ from torchrl_oc.envs._checks import (
     check_number,
 )
 from torchrl_oc.envs._rearrange_scene import (
-    HAND_HIGH,
-    HAND_LOW,
+    HAND_RANGE,
     HAND_START_XY,
+    MAX_HAND_RANGE,
     MAX_OBJECTS,
     PUCK_RADIUS,
     PUSH_STARTS,
@@ -95,8 +95,6 @@ _CAMERAS = ("top", "top_perspective")
 _MIN_SEPARATION = 2 * PUCK_RADIUS + 0.02
 #: distance of the sampled starts from the gripper's start position
 _HAND_CLEARANCE = 0.08
-#: largest object_range: the sampled pucks lie on the table
-_MAX_OBJECT_RANGE = TABLE_HALF_EXTENT - PUCK_RADIUS
 #: candidate placements drawn at once / in all by one call of ``_sample_xy``
 _SAMPLE_BATCH, _SAMPLE_TRIES = 64, 2048
 #: layouts drawn (with a fixed seed) at construction to check that the pucks fit
@@ -124,8 +122,8 @@ class MultiObjectRearrangeEnv(EnvBase):
     solved); ``mode="rearrange"`` samples the starts first, the same way (no two overlap, all
     clear of the gripper), ``mode="push"`` uses fixed starts. The object area is ``TABLE_CENTER +- object_range``
     (x 1.15-1.45, y 0.5-1.0 by default; the table spans x 1.05-1.55, y 0.4-1.1). The gripper
-    target is clipped to x 1.10-1.50, y 0.45-1.05 and invisible rims along the table edges
-    keep the pucks on the table.
+    target is clipped to x 1.10-1.50, y 0.45-1.05 by default (``hand_range``) and invisible
+    rims along the table edges keep the pucks on the table; the rims stop pucks only.
 
     Args:
         n_objects: number of pucks, 1 to 4 (red, green, blue, yellow in object order).
@@ -133,12 +131,24 @@ class MultiObjectRearrangeEnv(EnvBase):
     Keyword Args:
         mode: ``"rearrange"`` (random starts) or ``"push"`` (fixed starts).
         hand_start: ``"fixed"`` (the gripper starts at xy (1.10, 0.75), default) or
-            ``"random"``: uniform in the gripper's box (x 1.10-1.50, y 0.45-1.05), the pucks'
+            ``"random"``: uniform in the gripper's box (``hand_range``), the pucks'
             starts at least 8 cm from it (in ``"push"`` mode the gripper is resampled until it
             is clear of the fixed starts). The arm is driven there (300 physics substeps) with
             the pucks off the table: a reset took ~21 ms instead of ~1.1 ms here, about eight
             env steps (``benchmarks/results/multi_object_rearrange_reset.json``). For training goal-conditioned policies that must also act from where an
             earlier sub-goal left the arm (SMORL's evaluation by composition).
+        hand_range: half extents (x, y) in metres of the gripper's box around the table
+            centre (1.30, 0.75). Default ``(0.20, 0.30)``: x 1.10-1.50, y 0.45-1.05, 5 cm
+            inside the table edges, so that the gripper cannot get behind a puck pushed
+            against a rim. From ``(0.27, 0.37)`` on it can (the rims do not stop the robot):
+            no puck is then out of the gripper's reach, as in the SMORL release's env, which
+            keeps its pucks inside the hand's box. x at least 0.20 (the fixed start), at
+            most ``(0.28, 0.40)``: the arm's reach at the push height.
+        rim_range: half extents (x, y) in metres, around the table centre, of the invisible
+            rims that keep the pucks in (they stop pucks only). Default: the table's half
+            extents ``(0.25, 0.35)``. At most those, and wide enough for ``object_range``
+            plus the puck radius (0.035). For example ``rim_range=(0.2, 0.3)`` with
+            ``hand_range=(0.25, 0.35)`` lets the gripper get 5 cm behind a puck at any rim.
         chain_episodes: episodes that share one physical reset, >= 1 (default 1: every reset
             restores the start pose). With ``k > 1`` a reset that follows a truncated episode
             keeps the arm and the pucks where that episode left them (velocities included) and
@@ -210,7 +220,8 @@ class MultiObjectRearrangeEnv(EnvBase):
             ``min_goal_distance`` or ``control_tol``; an ``object_range`` that is not two
             finite numbers >= 0, that reaches off the table, or in which the pucks (and their
             goals, ``min_goal_distance`` from their starts) do not fit -- checked by sampling
-            layouts at construction, so that ``reset()`` does not fail later.
+            layouts at construction, so that ``reset()`` does not fail later; a
+            ``hand_range`` that is not two positive numbers or is outside the arm's reach.
             At ``step()``, for an action of the wrong shape or with a NaN / inf entry (checked
             before the simulator is touched: the episode is unchanged and the env stays usable).
         RuntimeError: at ``step()`` before the first ``reset()``.
@@ -237,6 +248,8 @@ class MultiObjectRearrangeEnv(EnvBase):
         mode: Literal["rearrange", "push"] = "rearrange",
         action_mode: Literal["xy", "full"] = "xy",
         hand_start: Literal["fixed", "random"] = "fixed",
+        hand_range: tuple[float, float] | None = None,
+        rim_range: tuple[float, float] | None = None,
         chain_episodes: int = 1,
         from_pixels: bool = False,
         segmentation: bool = False,
@@ -300,7 +313,9 @@ class MultiObjectRearrangeEnv(EnvBase):
         )
         action_scale = check_number("action_scale", action_scale, positive=True, unit="(metres)")
         camera_zoom = check_number("camera_zoom", camera_zoom, positive=True, unit="(a factor)")
-        object_range = self._check_object_range(object_range)
+        rim_range = self._check_rim_range(rim_range)
+        object_range = self._check_object_range(object_range, rim_range)
+        hand_range = self._check_hand_range(hand_range)
         if robot_rgba is not None:
             robot_rgba = tuple(check_rgba(robot_rgba).tolist())
         control_tol = check_number("control_tol", control_tol, non_negative=True, unit="(metres)")
@@ -360,7 +375,11 @@ class MultiObjectRearrangeEnv(EnvBase):
             action_mode=action_mode,
             action_scale=action_scale,
             offscreen_size=max(image_size),
+            hand_range=hand_range,
+            rim_range=rim_range,
         )
+        self.hand_range = hand_range
+        self.rim_range = rim_range
         if camera_zoom != 1.0:
             self._zoom_cameras(camera_zoom)
         self.robot_rgba = robot_rgba
@@ -392,7 +411,7 @@ class MultiObjectRearrangeEnv(EnvBase):
 
     # -- argument checks ------------------------------------------------------------------
     @staticmethod
-    def _check_object_range(object_range) -> np.ndarray:
+    def _check_object_range(object_range, rim_range: np.ndarray) -> np.ndarray:
         try:
             rx, ry = object_range
         except (TypeError, ValueError):
@@ -403,11 +422,61 @@ class MultiObjectRearrangeEnv(EnvBase):
         rx = check_number("object_range[0]", rx, non_negative=True, unit="(metres)")
         ry = check_number("object_range[1]", ry, non_negative=True, unit="(metres)")
         out = np.array([rx, ry])
-        if (out > _MAX_OBJECT_RANGE + 1e-12).any():
+        largest = rim_range - PUCK_RADIUS
+        if (out > largest + 1e-12).any():
             raise ValueError(
-                f"object_range={object_range!r} puts pucks off the table; the largest is "
-                f"{tuple(np.round(_MAX_OBJECT_RANGE, 3).tolist())} (the table's half extents "
-                f"{tuple(TABLE_HALF_EXTENT.tolist())} less the puck radius {PUCK_RADIUS})."
+                f"object_range={object_range!r} puts pucks off the table or across its rims; "
+                f"the largest is {tuple(np.round(largest, 3).tolist())} (the rims' half "
+                f"extents {tuple(np.round(rim_range, 3).tolist())} less the puck radius "
+                f"{PUCK_RADIUS}): shrink object_range or widen rim_range."
+            )
+        return out
+
+    @staticmethod
+    def _check_rim_range(rim_range) -> np.ndarray:
+        if rim_range is None:
+            return TABLE_HALF_EXTENT.copy()
+        try:
+            hx, hy = rim_range
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"rim_range must be a pair (x, y) of half extents in metres, got {rim_range!r}."
+            ) from None
+        out = np.array(
+            [
+                check_number("rim_range[0]", hx, positive=True, unit="(metres)"),
+                check_number("rim_range[1]", hy, positive=True, unit="(metres)"),
+            ]
+        )
+        if (out > TABLE_HALF_EXTENT + 1e-12).any():
+            raise ValueError(
+                f"rim_range={rim_range!r} puts the rims off the table; the table's half extents "
+                f"are {tuple(TABLE_HALF_EXTENT.tolist())}."
+            )
+        return out
+
+    @staticmethod
+    def _check_hand_range(hand_range) -> np.ndarray:
+        if hand_range is None:
+            return HAND_RANGE.copy()
+        try:
+            hx, hy = hand_range
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"hand_range must be a pair (x, y) of half extents in metres, got {hand_range!r}."
+            ) from None
+        out = np.array(
+            [
+                check_number("hand_range[0]", hx, positive=True, unit="(metres)"),
+                check_number("hand_range[1]", hy, positive=True, unit="(metres)"),
+            ]
+        )
+        if out[0] < HAND_RANGE[0] - 1e-12 or (out > MAX_HAND_RANGE + 1e-12).any():
+            raise ValueError(
+                f"hand_range={hand_range!r} is outside what the arm can do: x must be in "
+                f"{HAND_RANGE[0]:.2f}-{MAX_HAND_RANGE[0]:.2f} (the fixed start is at x 1.10, "
+                f"{HAND_RANGE[0]:.2f} from the table centre) and y at most "
+                f"{MAX_HAND_RANGE[1]:.2f} (the arm's reach at the push height)."
             )
         return out
 
@@ -499,7 +568,7 @@ class MultiObjectRearrangeEnv(EnvBase):
         if self.hand_start == "fixed":
             return HAND_START_XY
         for _ in range(_SAMPLE_TRIES // _SAMPLE_BATCH):
-            hand = rng.uniform(HAND_LOW[:2], HAND_HIGH[:2])
+            hand = rng.uniform(self.sim.hand_low[:2], self.sim.hand_high[:2])
             if self.mode == "rearrange":
                 return hand
             starts = PUSH_STARTS[: self.n_objects]
