@@ -45,6 +45,10 @@ Usage::
     python benchmarks/object_discovery.py --checkpoint benchmarks/results/slots/dinosaur/slots.pt \
         --out benchmarks/results/object_discovery_dinosaur.json
 
+The timings depend on the host and its load: a rerun keeps those of the file it replaces under
+``latency_history`` (with the date each was written), so figures from several machines stay side
+by side.
+
 Writes ``benchmarks/results/object_discovery.json`` and ``object_discovery.png`` (examples and
 the FG-ARI learning curve, from the ``progress.csv`` next to the checkpoint).
 """
@@ -58,6 +62,7 @@ import json
 import math
 import os
 import platform
+import subprocess
 import time
 from pathlib import Path
 
@@ -230,6 +235,55 @@ def latency_ms(transform, frame: torch.Tensor, repeats: int = 50) -> float:
     return 1000 * float(np.median(times))
 
 
+#: what ``latency_history`` keeps of each earlier write of the output file
+HISTORY_KEYS = (
+    "latency_ms",
+    "latency_ms_compiled",
+    "latency_ms_eager_after",
+    "latency_load_average",
+    "train_images_per_s_measured",
+)
+
+
+def latency_history(path: Path, key: str) -> list[dict]:
+    """The timings of earlier writes of ``path`` (same model key), oldest first.
+
+    Latency and throughput depend on the host and its load, unlike the other numbers, so a
+    rerun on another machine keeps the earlier figures beside its own.
+    """
+    if not path.exists():
+        return []
+    old = json.loads(path.read_text())
+    if old.get("results_key") != key:  # another model's file: its timings are not this one's
+        return []
+    history = list(old.get("latency_history", []))
+    previous = old.get("results", {}).get(key, {})
+    if "latency_ms" in previous:
+        entry = {k: previous[k] for k in HISTORY_KEYS if k in previous}
+        history.append({"written": old.get("written") or _commit_date(path), **entry})
+    return history
+
+
+def _commit_date(path: Path) -> str | None:
+    """The date of the newest commit holding ``path`` as it is now (for files written before
+    ``"written"`` existed); ``None`` outside git or for content never committed."""
+
+    def git(*args: str) -> str:
+        return subprocess.run(
+            ["git", *args], cwd=path.parent, capture_output=True, text=True, check=True
+        ).stdout.strip()
+
+    try:
+        blob = git("hash-object", path.name)
+        for line in git("log", "--format=%h %ad", "--date=short", "--", path.name).splitlines():
+            commit, date = line.split()
+            if git("rev-parse", f"{commit}:./{path.name}") == blob:
+                return date
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return None
+
+
 def train_throughput(model, meta, pixels, steps: int = 5) -> float:
     """Training images/s of the checkpoint's config on uint8 frames ``[..., H, W, 3]``."""
     fields = {f.name for f in dataclasses.fields(SlotTrainConfig)}
@@ -400,6 +454,8 @@ def main(argv=None) -> dict:
             for r in curve
         ],
         "machine": {"threads": 1, "processor": platform.processor() or platform.machine()},
+        "written": time.strftime("%Y-%m-%d"),
+        "latency_history": latency_history(args.out, key),
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=2))

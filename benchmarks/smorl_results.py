@@ -100,6 +100,7 @@ def summarize(run_dir: Path) -> dict:
         "utd": float(config["utd"]),
         # runs before the option existed used MultiObjectRearrange's default, Fetch's 0.05 m
         "action_scale": float(config.get("action_scale", 0.05)),
+        "workspace": config.get("workspace", "table"),
         "compiled": config.get("compile", "False") == "True",
         "eval_episodes": int(config["eval_episodes"]),
         "last_avg_final_distance": last.get("avg_final_distance"),

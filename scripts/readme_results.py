@@ -21,6 +21,46 @@ README = ROOT / "README.md"
 START, END = "<!-- results:start -->", "<!-- results:end -->"
 
 
+#: Run roots (the ``--logdir`` folder under ``~/torchrl_oc_runs``) whose runs ran on the later,
+#: faster host of 2026-12-20; their wall-clock figures compare only with each other.
+LATER_HOST_ROOTS = ("cai_rl_v5", "smorl_v7")
+
+
+def _later_host(command: str) -> bool:
+    return any(f"/torchrl_oc_runs/{root}/" in command for root in LATER_HOST_ROOTS)
+
+
+def _host_note() -> str:
+    """The later host's speed against the earlier one, from the same slot-training code."""
+    pixel = (_load("object_discovery.json") or {}).get("results", {}).get("pixel_model", {})
+    here, before = pixel.get("train_images_per_s_measured"), pixel.get("train_images_per_s_run")
+    if not (here and before):
+        return ""
+    return (
+        f" Rows marked † ran on a later host, on which the same slot-model training step ran "
+        f"{here / before:.1f}x as fast ({here:.0f} against {before:.0f} images/s, "
+        "`object_discovery.json`): compare their wall-clock only with each other."
+    )
+
+
+def _latency_history(data: dict) -> str:
+    """Earlier timings of the same benchmark (other hosts or loads), oldest first."""
+    rows = data.get("latency_history") or []
+    if not rows:
+        return ""
+    parts = [
+        f"{_fmt(r.get('latency_ms'), '.1f')} ms eager / "
+        f"{_fmt(r.get('latency_ms_compiled'), '.1f')} ms compiled with training timed at "
+        f"{_fmt(r.get('train_images_per_s_measured'), '.0f')} images/s "
+        f"({r.get('written') or 'undated'}, 1-min load {_fmt(r.get('latency_load_average'), '.1f')})"
+        for r in rows
+    ]
+    return (
+        " (written " + str(data.get("written") or "undated") + "). Latency depends on the host: "
+        "earlier runs of the benchmark measured " + "; ".join(parts)
+    )
+
+
 def _load(name: str) -> dict | None:
     path = RESULTS / name
     return json.loads(path.read_text()) if path.exists() else None
@@ -151,7 +191,7 @@ def cai_rl() -> list[str]:
             f"{_fmt(run['last_success_rate'])} | {_fmt(run['best_success_rate'])} | "
             f"{_fmt(run['episodes_to_0.6'], '.0f')} | {_fmt(run['episodes_to_0.9'], '.0f')} | "
             f"{_fmt(run['last_object_moved'])} / {_fmt(run['last_object_lifted'])} | "
-            f"{_fmt(run['s_per_episode'])} |"
+            f"{_fmt(run['s_per_episode'])}{' †' if _later_host(run['command']) else ''} |"
         )
     lines += [
         "",
@@ -163,7 +203,8 @@ def cai_rl() -> list[str]:
         "release) or once per episode. "
         "_moved / lifted_: share of test episodes in which the object moved > 5 cm / rose > 5 cm. "
         "_s / episode_ is the run's wall-clock over its episodes (collection, updates, CAI model "
-        "training and rescoring, evaluation), measured while two or three runs shared the 2 cores.",
+        "training and rescoring, evaluation), measured while two or three runs shared the 2 cores."
+        + _host_note(),
         "",
     ]
     return lines
@@ -387,8 +428,11 @@ def object_discovery() -> list[str]:
         "",
         f"Encoding latency {_fmt(pixel.get('latency_ms'), '.1f')} ms per 64x64 frame "
         f"(`SlotEncoderTransform`, batch 1; target {latency['target'] if latency else '-'}); "
-        f"training {_fmt(pixel.get('train_images_per_s_run'), '.1f')} images/s. "
-        "_pixel model recurrent_ carries the slots from frame to frame (the model was not "
+        f"training {_fmt(pixel.get('train_images_per_s_run'), '.1f')} images/s in the "
+        f"training run and {_fmt(pixel.get('train_images_per_s_measured'), '.1f')} images/s "
+        "timed by the benchmark"
+        + _latency_history(data)
+        + ". _pixel model recurrent_ carries the slots from frame to frame (the model was not "
         "trained that way). Targets met: "
         f"{sum(t['met'] for t in targets.values())} of {len(targets)}.",
         "",
@@ -464,7 +508,8 @@ def smorl() -> list[str]:
             f"{_fmt(run['last_passive_distance'], '.3f')} = "
             f"{_fmt(run['last_ratio_to_passive'])} | {per_eval} | "
             f"{_fmt(run['last_success_rate'])} | {run['env_steps_per_s']:.1f} | "
-            f"{run['updates_per_s']:.1f}{' (compiled)' if run.get('compiled') else ''} |"
+            f"{run['updates_per_s']:.1f}{' (compiled)' if run.get('compiled') else ''}"
+            f"{' †' if _later_host(run['command']) else ''} |"
         )
     runs = data["runs"]
     gt3 = _longest_run(runs, policy="attention", n_objects=3, eval_n_objects=3)
@@ -476,12 +521,27 @@ def smorl() -> list[str]:
         f"({gt3['name']}: {gt3['last_ratio_to_passive']:.2f}; flat SAC "
         f"{_fmt(None if flat3 is None else flat3['last_ratio_to_passive'])})"
     )
+    reach3 = _longest_run(
+        runs, policy="attention", n_objects=3, eval_n_objects=3, workspace="reachable"
+    )
+    if reach3 is not None:
+        state = f", {reach3['env_steps']:,} of {reach3['target_env_steps']:,} env steps" * bool(
+            reach3["partial"]
+        )
+        verdict += (
+            f"; in the reachable workspace (`--workspace reachable`) "
+            f"{'met' if reach3['last_ratio_to_passive'] <= 0.5 else 'not met'} "
+            f"({reach3['name']}: {reach3['last_ratio_to_passive']:.2f}{state})"
+        )
     lines += [
         "",
         f"Target: GT SMORL on 3 objects at <= 0.50 of passive while flat SAC stays near 1: "
         f"{verdict}; the paper trains 3-4 x 10^5 env steps.",
         "",
     ]
+    host = _host_note()
+    if any(_later_host(run["command"]) for run in runs) and host:
+        lines += [host.strip(), ""]
     visual = _longest_run(runs, representation="slots", policy="attention", n_objects=2)
     if visual is not None:
         state = (
@@ -586,10 +646,11 @@ def smorl_compile() -> list[str]:
 
 def _longest_run(runs: list[dict], **match) -> dict | None:
     """The ground-truth SMORL run (goal attention) matching ``match`` with the most updates."""
-    match = {"representation": "gt", **match}
+    match = {"representation": "gt", "workspace": "table", **match}
     if match.get("policy") == "attention":
         match.setdefault("aggregation", "attention")
-    found = [r for r in runs if all(r.get(k) == v for k, v in match.items())]
+    defaults = {"workspace": "table"}  # runs collected before the option existed
+    found = [r for r in runs if all(r.get(k, defaults.get(k)) == v for k, v in match.items())]
     return max(found, key=lambda r: r["updates"], default=None)
 
 

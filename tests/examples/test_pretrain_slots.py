@@ -221,3 +221,20 @@ def test_video_model_trains_on_clips_and_resumes(frames_dir, tmp_path):
         assert torch.equal(pa, pb), name
     with pytest.raises(ValueError, match="clip_length"):
         example.main([*common, "--clip-length", "1", "--logdir", str(tmp_path / "bad")])
+
+
+def test_benchmark_keeps_the_timings_of_the_file_it_replaces(tmp_path):
+    out = tmp_path / "object_discovery.json"
+    assert benchmark.latency_history(out, "pixel_model") == []  # no earlier file
+    earlier = {"written": "2026-01-01", "latency_ms": 11.0}
+    old = {
+        "results_key": "pixel_model",
+        "results": {"pixel_model": {"latency_ms": 9.0, "latency_load_average": 1.5, "fg_ari": 0.9}},
+        "latency_history": [earlier],
+    }
+    out.write_text(json.dumps(old))  # no "written", outside git: undated
+    assert benchmark.latency_history(out, "pixel_model") == [
+        earlier,
+        {"written": None, "latency_ms": 9.0, "latency_load_average": 1.5},
+    ]
+    assert benchmark.latency_history(out, "dinosaur_model") == []  # another model's timings
