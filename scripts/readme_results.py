@@ -277,6 +277,11 @@ def cai_episode_cost_cheap() -> list[str]:
     return cai_episode_cost("cai_rl_episode_cost_cheap.json")
 
 
+def cai_episode_cost_m05() -> list[str]:
+    """The same projection for x0.5 model updates after a x1 first call (4x fewer)."""
+    return cai_episode_cost("cai_rl_episode_cost_m05.json")
+
+
 def sampler_speed() -> list[str]:
     data = _load("cai_sampler_speed.json")
     if data is None:
@@ -666,6 +671,7 @@ def render() -> str:
         cai_rl,
         cai_episode_cost,
         cai_episode_cost_cheap,
+        cai_episode_cost_m05,
         object_discovery,
         smorl,
         smorl_eval_traces,
