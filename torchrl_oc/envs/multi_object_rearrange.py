@@ -107,6 +107,22 @@ def _as_key(key: NestedKey) -> NestedKey:
     return key
 
 
+def _positive_pair(name: str, value) -> np.ndarray:
+    """``value`` as two positive finite half extents (x, y) in metres, or a clear error."""
+    try:
+        hx, hy = value
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"{name} must be a pair (x, y) of half extents in metres, got {value!r}."
+        ) from None
+    return np.array(
+        [
+            check_number(f"{name}[0]", hx, positive=True, unit="(metres)"),
+            check_number(f"{name}[1]", hy, positive=True, unit="(metres)"),
+        ]
+    )
+
+
 class MultiObjectRearrangeEnv(EnvBase):
     """Push 1 to 4 pucks to goal positions with the Fetch arm (SMORL's multi-object tasks).
 
@@ -436,18 +452,7 @@ class MultiObjectRearrangeEnv(EnvBase):
     def _check_rim_range(rim_range) -> np.ndarray:
         if rim_range is None:
             return TABLE_HALF_EXTENT.copy()
-        try:
-            hx, hy = rim_range
-        except (TypeError, ValueError):
-            raise ValueError(
-                f"rim_range must be a pair (x, y) of half extents in metres, got {rim_range!r}."
-            ) from None
-        out = np.array(
-            [
-                check_number("rim_range[0]", hx, positive=True, unit="(metres)"),
-                check_number("rim_range[1]", hy, positive=True, unit="(metres)"),
-            ]
-        )
+        out = _positive_pair("rim_range", rim_range)
         if (out > TABLE_HALF_EXTENT + 1e-12).any():
             raise ValueError(
                 f"rim_range={rim_range!r} puts the rims off the table; the table's half extents "
@@ -459,18 +464,7 @@ class MultiObjectRearrangeEnv(EnvBase):
     def _check_hand_range(hand_range) -> np.ndarray:
         if hand_range is None:
             return HAND_RANGE.copy()
-        try:
-            hx, hy = hand_range
-        except (TypeError, ValueError):
-            raise ValueError(
-                f"hand_range must be a pair (x, y) of half extents in metres, got {hand_range!r}."
-            ) from None
-        out = np.array(
-            [
-                check_number("hand_range[0]", hx, positive=True, unit="(metres)"),
-                check_number("hand_range[1]", hy, positive=True, unit="(metres)"),
-            ]
-        )
+        out = _positive_pair("hand_range", hand_range)
         if out[0] < HAND_RANGE[0] - 1e-12 or (out > MAX_HAND_RANGE + 1e-12).any():
             raise ValueError(
                 f"hand_range={hand_range!r} is outside what the arm can do: x must be in "
