@@ -67,6 +67,7 @@ from torchrl_oc.modules import (
 )
 from torchrl_oc.objectives import FlatSoftUpdate
 from torchrl_oc.smorl import (
+    SLOT_PRESENCE,
     GoalSpaceDensity,
     MatchingReward,
     SMORLRelabeler,
@@ -138,6 +139,10 @@ class Config:
     """gt (simulator state) or slots (pre-trained slot encoder, --encoder)"""
     encoder: str = ""
     """slot model checkpoint for --representation slots"""
+    slot_presence: str = "objects"
+    """which learned slots are present (goals, sub-goals, attention): objects (the largest mask
+    somewhere, not spread like the background) or area (every slot covering 0.2 % of the image,
+    the background's and empty slots included; the visual runs before 2026-12-20)"""
     policy: str = "attention"
     """attention (SMORL) or flat (SAC + HER on the state vector)"""
     n_objects: int = 3
@@ -260,6 +265,7 @@ def check_config(cfg: Config, parser) -> None:
         ("aggregation", AGGREGATIONS),
         ("hand_start", HAND_STARTS),
         ("workspace", tuple(WORKSPACES)),
+        ("slot_presence", tuple(SLOT_PRESENCE)),
     ):
         if getattr(cfg, name) not in valid:
             parser.error(
@@ -547,12 +553,20 @@ def pretrain_data(cfg: Config) -> dict:
             mode=cfg.mode,
             representation=cfg.representation,
             encoder=cfg.encoder or None,
+            slot_presence=cfg.slot_presence,
             max_episode_steps=horizon(cfg),
             **env_options(cfg),
             hand_start=cfg.hand_start,
         )
         td = random_rollout(env, cfg.pretrain_steps, seed)
         out = {"slots": td["next", "slots"].select("what", "where", "present")}
+        if not out["slots"]["present"].any(-1).all():
+            raise ValueError(
+                f"The slot encoder {cfg.encoder} finds no present slot in some of the "
+                f"{cfg.pretrain_steps} pre-training frames under --slot-presence "
+                f"{cfg.slot_presence}: SMORL needs one in every frame to make goals of. Use an "
+                "encoder trained on this env (examples/pretrain_slots.py) or --slot-presence area."
+            )
     else:
         env = make_flat_env(cfg, cfg.n_objects, cfg.flat_episode_steps, cfg.hand_start)
         td = random_rollout(env, cfg.pretrain_steps, seed)
@@ -579,6 +593,7 @@ def train_env_factory(cfg: Config, agent: Agent):
         mode=cfg.mode,
         representation=cfg.representation,
         encoder=cfg.encoder or None,
+        slot_presence=cfg.slot_presence,
         max_episode_steps=horizon(cfg),
         **env_options(cfg),
         hand_start=cfg.hand_start,
@@ -626,6 +641,7 @@ class Evaluator:
                 mode=cfg.mode,
                 representation=cfg.representation,
                 encoder=cfg.encoder or None,
+                slot_presence=cfg.slot_presence,
                 max_episode_steps=self.max_steps,
                 **env_options(cfg),
             )
@@ -682,9 +698,11 @@ def main(argv: list[str] | None = None) -> dict:
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     if cfg.representation == "slots":
-        make_slot_transform("slots", cfg.encoder)  # a clear error before anything is written
+        # a clear error before anything is written
+        make_slot_transform("slots", cfg.encoder, presence=cfg.slot_presence)
+    pretrain = pretrain_data(cfg)  # it checks the encoder's slots, before anything is written
     prepare_logdir(cfg, cfg.logdir, cfg.resume, RESUMABLE)
-    agent = Agent(cfg, pretrain_data(cfg))
+    agent = Agent(cfg, pretrain)
     evaluator = Evaluator(cfg, agent)
     run = {"env_steps": 0, "episodes": 0, "updates": 0, "update_credit": 0.0, "rows": []}
     run.update(wall_time_s=0.0, collect_s=0.0, update_s=0.0, eval_s=0.0)

@@ -190,10 +190,13 @@ def test_smoke_run_with_a_slot_encoder(tmp_path):
         tmp_path / "slots32.pt", SlotAutoencoder.build(32, 3, slot_dim=8, hidden=8)
     )
     logdir = tmp_path / "visual"
-    summary = example.main(
-        [*SMALL, "--representation", "slots", "--encoder", str(encoder), "--steps", "40",
-         "--solved-threshold", "0.2", "--logdir", str(logdir)]
-    )  # fmt: skip
+    visual = [*SMALL, "--representation", "slots", "--encoder", str(encoder), "--steps", "40",
+              "--solved-threshold", "0.2", "--logdir", str(logdir)]  # fmt: skip
+    # an untrained encoder's masks are spread like the background: no object slot to make goals of
+    with pytest.raises(ValueError, match="finds no present slot.*--slot-presence area"):
+        example.main(visual)
+    assert not logdir.exists()
+    summary = example.main([*visual, "--slot-presence", "area"])
     assert summary["env_steps"] == 40
     assert [r["env_steps"] for r in ProgressLog.read(logdir / "progress.csv")] == [40]
     # the replay buffer keeps the slots, not the images and masks (32 GB at the default size)

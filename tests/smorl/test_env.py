@@ -38,7 +38,28 @@ def test_slot_encoder_env_renders_the_encoder_scenes(tmp_path):
     env.close()
 
 
+def test_slot_presence_sets_the_transform_rules(encoder_32):
+    objects = make_slot_transform("slots", encoder_32)  # the default: objects
+    assert (objects.present_masks, objects.background_spread) == ("hard", 0.4)
+    area = make_slot_transform("slots", encoder_32, presence="area")
+    assert (area.present_masks, area.background_spread) == ("soft", None)
+    env = make_smorl_env(
+        1, representation="slots", encoder=encoder_32, slot_presence="area", max_episode_steps=3
+    )
+    assert env.transform[0].background_spread is None
+    td = env.rollout(2)
+    slots = env.transform[0].encode(td["pixels"])
+    assert torch.equal(td["slots", "present"], slots["present"])
+    assert torch.equal(objects.encode(td["pixels"])["present"], objects._present(
+        slots["mask"], slots["where"]))  # fmt: skip
+    env.close()
+
+
 def test_errors(encoder_32, tmp_path):
+    with pytest.raises(
+        ValueError, match="Unknown presence='soft'; choose one of 'objects', 'area'"
+    ):
+        make_slot_transform("slots", encoder_32, presence="soft")
     with pytest.raises(ValueError, match="trained on 32x32 images, but image_size=.64, 64. was"):
         make_smorl_env(1, representation="slots", encoder=encoder_32, image_size=64)
     with pytest.raises(ValueError, match="needs an encoder checkpoint"):

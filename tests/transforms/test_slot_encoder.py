@@ -133,6 +133,45 @@ class TestAlone:
         high = SlotEncoderTransform(model, present_threshold=float(area.max()) + 1e-3)
         assert not high.encode(frames)["present"].any()
 
+    def test_present_hard_masks_and_background_spread(self, frames):
+        model = _model()
+        init = SlotEncoderTransform(model)._initial_slots(6)
+        masks = model(frames.permute(0, 3, 1, 2).float() / 255, init).masks
+        largest = masks == masks.amax(-3, keepdim=True)
+        hard = SlotEncoderTransform(model, present_masks="hard").encode(frames)
+        assert torch.equal(hard["present"], largest.float().mean((-2, -1)) >= 0.002)
+        # a threshold above every slot's soft area but at most a winning slot's hard area
+        soft_max = float(masks.mean((-2, -1)).max())
+        high = SlotEncoderTransform(
+            model, present_masks="hard", present_threshold=min(soft_max + 1e-3, 1.0)
+        ).encode(frames)
+        hard_area = largest.float().mean((-2, -1))
+        assert torch.equal(high["present"], hard_area >= min(soft_max + 1e-3, 1.0))
+        where = slot_where(masks)
+        spread = (where[..., 2] * where[..., 3]).sqrt()
+        cut = float(spread.median())
+        kept = SlotEncoderTransform(model, background_spread=cut).encode(frames)
+        assert torch.equal(kept["present"], (masks.mean((-2, -1)) >= 0.002) & (spread <= cut))
+        assert kept["present"].sum() < SlotEncoderTransform(model).encode(frames)["present"].sum()
+
+    def test_present_rules_on_synthetic_masks(self):
+        # slot 0: the whole background, slot 1: a 2x2 object, slot 2: a faint mask winning nowhere
+        masks = torch.zeros(1, 3, 8, 8)
+        masks[0, 0] = 0.9
+        masks[0, 1, 3:5, 3:5] = 0.95
+        masks[0, 0, 3:5, 3:5] = 0.0
+        masks[0, 2] = 1.0 - masks[0, :2].sum(0)
+        where = slot_where(masks)
+        rules = dict(present_threshold=0.02)
+        soft = SlotEncoderTransform(_model(), **rules)._present(masks, where)
+        hard = SlotEncoderTransform(_model(), present_masks="hard", **rules)._present(masks, where)
+        objects = SlotEncoderTransform(
+            _model(), present_masks="hard", background_spread=0.4, **rules
+        )._present(masks, where)
+        assert soft.tolist() == [[True, True, True]]
+        assert hard.tolist() == [[True, True, False]]
+        assert objects.tolist() == [[False, True, False]]
+
     def test_attention_masks(self, frames):
         model = _model()
         transform = SlotEncoderTransform(model, mask_source="attention")
@@ -239,6 +278,11 @@ class TestSlotGeometry:
     def test_bad_what_masks(self):
         with pytest.raises(ValueError, match="what_masks must be 'hard' or 'soft'"):
             SlotEncoderTransform(_model(), what_masks="argmax")
+        with pytest.raises(ValueError, match="present_masks must be 'hard' or 'soft'"):
+            SlotEncoderTransform(_model(), present_masks="argmax")
+        for bad in (0, -0.1, "0.4"):
+            with pytest.raises(ValueError, match="background_spread is a spread"):
+                SlotEncoderTransform(_model(), background_spread=bad)
 
     def test_what_of_a_moved_object_is_unchanged(self):
         pixels = torch.zeros(2, 3, 16, 16)

@@ -1,7 +1,7 @@
 """torchrl_oc.smorl: goal sampling, matching reward, relabelling and sub-goal composition (SMORL)."""
 
 from torchrl_oc.smorl.composer import SubgoalComposer
-from torchrl_oc.smorl.env import make_slot_transform, make_smorl_env
+from torchrl_oc.smorl.env import SLOT_PRESENCE, make_slot_transform, make_smorl_env
 from torchrl_oc.smorl.goal_sampler import SMORLGoalSampler, sample_slot_goals
 from torchrl_oc.smorl.goal_space import GoalSpaceDensity
 from torchrl_oc.smorl.matching_reward import MatchingReward
@@ -12,6 +12,7 @@ __all__ = [
     "FUTURE",
     "IMAGINED",
     "ORIGINAL",
+    "SLOT_PRESENCE",
     "GoalSpaceDensity",
     "MatchingReward",
     "SMORLGoalSampler",

@@ -15,14 +15,31 @@ from torchrl_oc.smorl.goal_space import GoalSpaceDensity
 from torchrl_oc.smorl.matching_reward import MatchingReward
 from torchrl_oc.transforms import GroundTruthSlots
 
-__all__ = ["make_slot_transform", "make_smorl_env"]
+__all__ = ["SLOT_PRESENCE", "make_slot_transform", "make_smorl_env"]
+
+#: Which learned slots count as ``present`` (the :class:`SlotEncoderTransform` options): SMORL's
+#: goals, sub-goals and attention are over objects. ``"objects"``: slots that are the largest
+#: mask somewhere and not spread like the background; ``"area"``: every slot whose soft mask
+#: covers 0.2 % of the image (the transform's default), background slots and slots that depict
+#: nothing included (``benchmarks/results/slot_presence.json`` counts both on the committed
+#: encoder).
+SLOT_PRESENCE = {
+    "objects": {"present_masks": "hard", "background_spread": 0.4},
+    "area": {},
+}
 
 
-def make_slot_transform(representation: Literal["gt", "slots"], encoder: str | Path | None = None):
+def make_slot_transform(
+    representation: Literal["gt", "slots"],
+    encoder: str | Path | None = None,
+    *,
+    presence: Literal["objects", "area"] = "objects",
+):
     """``GroundTruthSlots()`` for ``"gt"``; the slot encoder transform from ``encoder`` for ``"slots"``.
 
     ``"slots"`` needs ``torchrl_oc.transforms.SlotEncoderTransform`` (its ``from_checkpoint``)
-    and an encoder checkpoint path; both are checked here with a clear error.
+    and an encoder checkpoint path; both are checked here with a clear error. ``presence``
+    picks the rule of :data:`SLOT_PRESENCE` for the learned slots' ``present``.
 
     Examples:
         >>> type(make_slot_transform("gt")).__name__
@@ -36,6 +53,10 @@ def make_slot_transform(representation: Literal["gt", "slots"], encoder: str | P
         return GroundTruthSlots()
     if representation != "slots":
         raise ValueError(f"Unknown representation={representation!r}; choose 'gt' or 'slots'.")
+    if presence not in SLOT_PRESENCE:
+        raise ValueError(
+            f"Unknown presence={presence!r}; choose one of {', '.join(map(repr, SLOT_PRESENCE))}."
+        )
     if encoder is None or str(encoder) == "":
         raise ValueError(
             "representation='slots' needs an encoder checkpoint: pass encoder=PATH (--encoder "
@@ -50,7 +71,7 @@ def make_slot_transform(representation: Literal["gt", "slots"], encoder: str | P
         )
     if not Path(encoder).exists():
         raise ValueError(f"The encoder checkpoint {encoder} does not exist.")
-    return cls.from_checkpoint(encoder)
+    return cls.from_checkpoint(encoder, **SLOT_PRESENCE[presence])
 
 
 def make_smorl_env(
@@ -59,6 +80,7 @@ def make_smorl_env(
     mode: Literal["rearrange", "push"] = "rearrange",
     representation: Literal["gt", "slots"] = "gt",
     encoder: str | Path | None = None,
+    slot_presence: Literal["objects", "area"] = "objects",
     max_episode_steps: int | None = None,
     density: GoalSpaceDensity | None = None,
     reward: MatchingReward | None = None,
@@ -81,6 +103,7 @@ def make_smorl_env(
             ``"slots"`` (the slot encoder, from ``encoder``; renders pixels at the encoder's
             image size, and with the ``camera_zoom`` and ``robot_rgba`` its checkpoint records
             unless ``env_kwargs`` set them).
+        slot_presence: which learned slots are ``present`` (:data:`SLOT_PRESENCE`).
         max_episode_steps (int, optional): the env's horizon (training: one sub-goal, H).
         density, reward, generator: of :class:`SMORLGoalSampler`.
         **env_kwargs: other ``MultiObjectRearrange`` options.
@@ -92,7 +115,7 @@ def make_smorl_env(
         torch.Size([5, 3])
         >>> env.close()
     """
-    slots = make_slot_transform(representation, encoder)
+    slots = make_slot_transform(representation, encoder, presence=slot_presence)
     if representation == "slots":
         size = tuple(slots.image_size)
         asked = env_kwargs.get("image_size", size)

@@ -16,7 +16,8 @@ key               shape, dtype          content
                                         image coordinates (see :func:`slot_where`)
 ``what``          [*B, K, C] float32    mask-weighted mean colour of the input pixels,
                                         each pixel for its argmax slot (:func:`slot_what`)
-``present``       [*B, K] bool          mask area (fraction of the image) >= a threshold
+``present``       [*B, K] bool          mask area (fraction of the image) >= a threshold,
+                                        optionally: not spread like the background
 ================  ====================  ====================================================
 
 ``what`` is computed from the input image, not from the slot vector: the slot embedding also
@@ -218,8 +219,22 @@ class SlotEncoderTransform(Transform):
             soft mask (lower re-identification: a slot's small mask values elsewhere mix in
             other objects' colours; see :func:`slot_what`).
         present_threshold (float): a slot is ``present`` when its mask covers at least this
-            fraction of the image (the mean of its mask). Defaults to 0.002 (8 pixels of 64x64;
+            fraction of the image (see ``present_masks``). Defaults to 0.002 (8 pixels of 64x64;
             a 0.035 m puck of ``MultiObjectRearrange`` covers 0.007).
+        present_masks (str): how a slot's area is measured for ``present_threshold``:
+            ``"soft"`` (default): the mean of its soft mask; ``"hard"``: the fraction of pixels
+            where its mask is the largest. With ``"soft"``, a slot that is largest nowhere (it
+            depicts nothing, and gets ``what = 0``) still counts as present when its faint mask
+            adds up to the threshold; the committed pixel encoder has one or two such slots per
+            ``MultiObjectRearrange`` frame.
+        background_spread (float, optional): a slot whose mask is spread like the background
+            (the geometric mean of the spreads ``sqrt(sx * sy)`` of ``where`` above this) is not
+            present. SMORL's goals and sub-goals are objects, and the goal sampler and the
+            sub-goal composer take every present slot; a uniform mask over the image has spread
+            0.577. ``None`` (default) keeps every slot. On ``MultiObjectRearrange`` frames the
+            committed encoder's two background slots have spreads 0.52-0.75, the arm's at most
+            0.24 and the pucks' at most 0.08 (``benchmarks/results/slot_presence.json``);
+            ``torchrl_oc.smorl.SLOT_PRESENCE["objects"]`` uses 0.4.
         frozen (bool): freeze the model (see above). Defaults to ``True``.
         check_range (bool): check that float pixels lie in ``[0, 1]`` (one device sync per
             call). Defaults to ``True``.
@@ -274,6 +289,8 @@ class SlotEncoderTransform(Transform):
         mask_source: Literal["decoder", "attention"] = "decoder",
         what_masks: Literal["hard", "soft"] = "hard",
         present_threshold: float = 0.002,
+        present_masks: Literal["soft", "hard"] = "soft",
+        background_spread: float | None = None,
         frozen: bool = True,
         check_range: bool = True,
         reuse_unchanged: bool = False,
@@ -315,6 +332,15 @@ class SlotEncoderTransform(Transform):
             raise ValueError(
                 f"present_threshold is a fraction of the image in [0, 1], got {present_threshold!r}."
             )
+        if present_masks not in ("hard", "soft"):
+            raise ValueError(f"present_masks must be 'hard' or 'soft', got {present_masks!r}.")
+        if background_spread is not None and not (
+            isinstance(background_spread, (int, float)) and background_spread > 0
+        ):
+            raise ValueError(
+                "background_spread is a spread in image coordinates > 0 (a uniform mask has "
+                f"0.577), or None to keep every slot; got {background_spread!r}."
+            )
         size = build_kwargs["image_size"]
         self.image_size: tuple[int, int] = (size, size) if isinstance(size, int) else tuple(size)
         self.in_channels: int = int(build_kwargs.get("in_channels", 3))
@@ -329,6 +355,8 @@ class SlotEncoderTransform(Transform):
         self.mask_source = mask_source
         self.what_masks = what_masks
         self.present_threshold = float(present_threshold)
+        self.present_masks = present_masks
+        self.background_spread = None if background_spread is None else float(background_spread)
         self.frozen = bool(frozen)
         self.check_range = bool(check_range)
         self.reuse_unchanged = bool(reuse_unchanged)
@@ -521,12 +549,13 @@ class SlotEncoderTransform(Transform):
             slots, masks = self._group(x, init)
             slots, masks = slots.float(), masks.float()
             k = slots.shape[-2]
-            present = masks.mean((-2, -1)) >= self.present_threshold
+            where = slot_where(masks)
+            present = self._present(masks, where)
             td = TensorDict(
                 {
                     "embedding": slots.reshape(*batch, k, slots.shape[-1]),
                     "mask": masks.reshape(*batch, k, *masks.shape[-2:]),
-                    "where": slot_where(masks).reshape(*batch, k, 4),
+                    "where": where.reshape(*batch, k, 4),
                     "what": slot_what(masks, x, hard=self.what_masks == "hard")
                     .clamp(0.0, 1.0)
                     .reshape(*batch, k, c),
@@ -536,6 +565,18 @@ class SlotEncoderTransform(Transform):
             )
         # the slots follow the images (an env on the CPU with the model on a GPU gets CPU slots)
         return td if pixels.device == param.device else td.to(pixels.device)
+
+    def _present(self, masks: torch.Tensor, where: torch.Tensor) -> torch.Tensor:
+        """``[M, K]`` bool from the masks ``[M, K, h, w]`` and ``where`` ``[M, K, 4]``."""
+        if self.present_masks == "hard":
+            area = (masks == masks.amax(-3, keepdim=True)).float().mean((-2, -1))
+        else:
+            area = masks.mean((-2, -1))
+        present = area >= self.present_threshold
+        if self.background_spread is not None:
+            spread = (where[..., 2] * where[..., 3]).clamp_min(0).sqrt()
+            present = present & (spread <= self.background_spread)
+        return present
 
     # -- tensordict plumbing --------------------------------------------------------------
     def _get_pixels(self, tensordict: TensorDictBase, key: NestedKey) -> torch.Tensor | None:

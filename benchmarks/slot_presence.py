@@ -1,0 +1,160 @@
+"""Which learned slots are ``present``: what SMORL's goals and sub-goals are made of.
+
+Visual SMORL (https://arxiv.org/abs/2011.14381) draws each training goal from a random present
+slot of the episode's first frame, and its evaluation attempts every present slot of the goal
+image as a sub-goal. Only the pucks' slots are goals worth learning; the background's cannot be
+moved, and a slot that depicts nothing has ``what = 0``. On ``MultiObjectRearrange`` episodes
+under random actions, with the ground-truth segmentation, this labels each present slot of the
+encoder's frames (and of the goal images) by the entity most of its pixels (those where its mask
+is the largest) belong to, for each rule of :data:`torchrl_oc.smorl.SLOT_PRESENCE`, and records
+per label the ranges of the soft area, the hard area and the spread ``sqrt(sx * sy)`` of
+``where`` that the rules threshold::
+
+    python benchmarks/slot_presence.py --encoder benchmarks/results/slots/slots.pt
+
+Writes ``benchmarks/results/slot_presence.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import torch
+from tqdm.auto import tqdm
+
+from torchrl_oc.smorl import SLOT_PRESENCE, make_slot_transform, make_smorl_env
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "benchmarks" / "results" / "slot_presence.json"
+LABELS = ("puck", "robot", "background", "nothing")
+
+
+def slot_labels(masks: torch.Tensor, segmentation: torch.Tensor, n_objects: int) -> list[str]:
+    """The entity of each of the ``K`` slots of one frame: the majority id of its argmax pixels."""
+    if masks.shape[-2:] != segmentation.shape[-2:]:
+        masks = torch.nn.functional.interpolate(masks[None], size=segmentation.shape[-2:])[0]
+    hard = masks.argmax(0)
+    labels = []
+    for k in range(masks.shape[0]):
+        ids = segmentation[hard == k]
+        if ids.numel() == 0:
+            labels.append("nothing")
+            continue
+        entity = int(ids.mode().values)
+        labels.append(
+            "background" if entity == 0 else "robot" if entity == n_objects + 1 else "puck"
+        )
+    return labels
+
+
+def frame_stats(slots, segmentation, n_objects, ranges, counts) -> None:
+    """Add one frame's slots to the per-label ``ranges`` and the per-frame ``counts``."""
+    masks = slots["mask"]
+    labels = slot_labels(masks, segmentation, n_objects)
+    largest = masks == masks.amax(0, keepdim=True)
+    hard_area = largest.float().mean((-2, -1))
+    soft_area = masks.mean((-2, -1))
+    spread = (slots["where"][:, 2] * slots["where"][:, 3]).clamp_min(0).sqrt()
+    present = slots["present"]
+    frame = dict.fromkeys(LABELS, 0)
+    for k, label in enumerate(labels):
+        if soft_area[k] >= 0.002 or present[k]:  # every slot that covers something
+            for name, value in (("soft", soft_area), ("hard", hard_area), ("spread", spread)):
+                ranges[label][name].append(float(value[k]))
+        if present[k]:
+            frame[label] += 1
+    pucks_seen = {
+        int(segmentation[(masks.argmax(0) == k)].mode().values)
+        for k, label in enumerate(labels)
+        if label == "puck" and present[k]
+    }
+    counts["present"].append(int(present.sum()))
+    for label in LABELS:
+        counts[label].append(frame[label])
+    counts["pucks_with_a_present_slot"].append(len(pucks_seen) / n_objects)
+
+
+def summarise(values: list[float]) -> dict:
+    t = torch.tensor(values, dtype=torch.float64)
+    return {"n": len(values), "min": float(t.min()), "max": float(t.max()), "mean": float(t.mean())}
+
+
+def measure(args, presence: str) -> dict:
+    env = make_smorl_env(
+        args.n_objects,
+        representation="slots",
+        encoder=args.encoder,
+        slot_presence=presence,
+        max_episode_steps=args.steps,
+        segmentation=True,
+    )
+    env.set_seed(args.seed)
+    encoder = env.transform[0]
+    ranges = defaultdict(lambda: defaultdict(list))
+    frames, goals = defaultdict(list), defaultdict(list)
+    first_goal_share = []
+    for _ in tqdm(range(args.episodes), desc=presence, leave=False):
+        with torch.no_grad():
+            td = env.rollout(args.steps)
+            goal = encoder.encode(td["goal_pixels"][0])
+        for t in range(td.shape[0]):
+            frame_stats(td["next", "slots"][t], td["next", "segmentation"][t], args.n_objects,
+                        ranges, frames)  # fmt: skip
+        frame_stats(goal, td["goal_segmentation"][0], args.n_objects, defaultdict(
+            lambda: defaultdict(list)), goals)  # fmt: skip
+        # the training goal sampler's draw on the first frame: the share that are pucks
+        first = td["slots"][0]
+        labels = slot_labels(first["mask"], td["segmentation"][0], args.n_objects)
+        present = [lab for lab, p in zip(labels, first["present"].tolist(), strict=True) if p]
+        first_goal_share.append(sum(lab == "puck" for lab in present) / max(len(present), 1))
+    env.close()
+    mean = lambda v: sum(v) / len(v)  # noqa: E731
+    return {
+        "options": SLOT_PRESENCE[presence],
+        "frames": {k: mean(v) for k, v in frames.items()},
+        "goal_images": {k: mean(v) for k, v in goals.items()},
+        "training_goals_that_are_pucks": mean(first_goal_share),
+        "ranges": {
+            label: {name: summarise(v) for name, v in per.items()} for label, per in ranges.items()
+        },
+    }
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--encoder", type=Path, default=ROOT / "benchmarks/results/slots/slots.pt")
+    p.add_argument("--n-objects", type=int, default=2)
+    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--steps", type=int, default=50)
+    p.add_argument("--seed", type=int, default=5)
+    p.add_argument("--out", type=Path, default=OUT)
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    make_slot_transform("slots", args.encoder)  # a clear error before anything runs
+    result = {
+        "command": "python benchmarks/slot_presence.py " + " ".join(argv or sys.argv[1:]),
+        "encoder": str(args.encoder.resolve().relative_to(ROOT))
+        if args.encoder.resolve().is_relative_to(ROOT)
+        else str(args.encoder),
+        "n_objects": args.n_objects,
+        "episodes": args.episodes,
+        "steps": args.steps,
+        "seed": args.seed,
+        "rules": {presence: measure(args, presence) for presence in SLOT_PRESENCE},
+    }
+    for presence, r in result["rules"].items():
+        tqdm.write(
+            f"{presence}: frames {r['frames']}, goal images {r['goal_images']}, "
+            f"training goals on pucks {r['training_goals_that_are_pucks']:.2f}"
+        )
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=1) + "\n")
+    return result
+
+
+if __name__ == "__main__":
+    main()
