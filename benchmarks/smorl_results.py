@@ -16,7 +16,9 @@ finished run, ``ood.json`` of ``benchmarks/smorl_eval_ood.py``, ``eval_trace.jso
 ``benchmarks/smorl_training_subgoals.py`` where present) to ``benchmarks/results/smorl/<representation>_<policy>_<n>obj/seed<k>/`` (the
 folder name comes from the run's ``config.json``; ``_h<H>`` is added for a ``--horizon`` other
 than the mode's default, ``_concat`` for the no-attention ablation (``--aggregation concat``), ``_handrandom`` for
-``--hand-start random``, ``_reachable`` for ``--workspace reachable``, ``_chain`` (``_chain<k>``) for
+``--hand-start random``, ``_reachable`` for ``--workspace reachable``, ``_objects`` for visual
+runs with ``--slot-presence objects`` (the visual runs before the option counted every slot as
+present: ``area``), ``_chain`` (``_chain<k>``) for
 ``--chain-subgoals 0`` (``k``),
 ``_<k>k`` for a budget other than the first runs' 30,000 env steps, and ``_eval<m>obj`` when it
 was evaluated on another number of objects), draws one overlay PNG per number of training
@@ -53,6 +55,13 @@ FILES = (
 )
 
 
+def slot_presence(config: dict) -> str | None:
+    """``--slot-presence`` of a visual run (the runs before the option counted every slot)."""
+    if config["representation"] != "slots":
+        return None
+    return config.get("slot_presence", "area")
+
+
 def run_name(config: dict) -> str:
     name = f"{config['representation']}_{config['policy']}_{config['n_objects']}obj"
     if int(config.get("horizon", 0)):  # a sub-goal horizon other than the mode's default
@@ -63,6 +72,8 @@ def run_name(config: dict) -> str:
         name += f"_hand{config['hand_start']}"
     if config.get("workspace", "table") != "table":
         name += f"_{config['workspace']}"
+    if config["representation"] == "slots" and slot_presence(config) != "area":
+        name += f"_{slot_presence(config)}"
     chain = int(config.get("chain_subgoals", 1))
     if chain != 1:  # training sub-goals per physical reset; 0: 2N - 1
         name += "_chain" if chain == 0 else f"_chain{chain}"
@@ -101,6 +112,7 @@ def summarize(run_dir: Path) -> dict:
         # runs before the option existed used MultiObjectRearrange's default, Fetch's 0.05 m
         "action_scale": float(config.get("action_scale", 0.05)),
         "workspace": config.get("workspace", "table"),
+        "slot_presence": slot_presence(config),
         "compiled": config.get("compile", "False") == "True",
         "eval_episodes": int(config["eval_episodes"]),
         "last_avg_final_distance": last.get("avg_final_distance"),
