@@ -91,6 +91,7 @@ MODES = ("rearrange", "push")
 WARMUP_POLICIES = ("policy", "random")
 AGGREGATIONS = ("attention", "concat")
 HAND_STARTS = ("fixed", "random")
+GOAL_DENSITIES = ("pooled", "per_object")
 #: --workspace: MultiObjectRearrange's hand_range / rim_range (None: the env's defaults)
 WORKSPACES = {
     "table": {"hand_range": None, "rim_range": None},
@@ -233,6 +234,11 @@ class Config:
     """critic MLP hidden layers"""
     flat_num_cells: int = 256
     """MLP width of the flat networks (3 hidden layers)"""
+    goal_density: str = "pooled"
+    """where imagined goals (goal sampler and relabelling) take their positions from: pooled (one
+    density over every present slot, the paper's wording) or per_object (the positions of the
+    slots matching the goal's what within --alpha; learned slots' arm and pucks occupy
+    different where regions, benchmarks/results/smorl/README.md)"""
     relabel_original: float = 0.1
     """share of replay samples keeping their goal"""
     relabel_imagined: float = 0.5
@@ -266,6 +272,7 @@ def check_config(cfg: Config, parser) -> None:
         ("hand_start", HAND_STARTS),
         ("workspace", tuple(WORKSPACES)),
         ("slot_presence", tuple(SLOT_PRESENCE)),
+        ("goal_density", GOAL_DENSITIES),
     ):
         if getattr(cfg, name) not in valid:
             parser.error(
@@ -420,8 +427,12 @@ class Agent:
         if cfg.policy == "attention":
             slots = pretrain["slots"]
             where_dim = slots["where"].shape[-1]  # xy (ground truth), + spread (learned slots)
-            self.density = GoalSpaceDensity(where_dim).fit(
-                slots["where"], slots["present"], generator=torch.Generator().manual_seed(cfg.seed)
+            what_alpha = cfg.alpha if cfg.goal_density == "per_object" else None
+            self.density = GoalSpaceDensity(where_dim, what_alpha=what_alpha).fit(
+                slots["where"],
+                slots["present"],
+                what=slots["what"],
+                generator=torch.Generator().manual_seed(cfg.seed),
             )
             what_dim = slots["what"].shape[-1]
             mean, std = self.density.mean_std()

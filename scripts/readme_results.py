@@ -23,7 +23,7 @@ START, END = "<!-- results:start -->", "<!-- results:end -->"
 
 #: Run roots (the ``--logdir`` folder under ``~/torchrl_oc_runs``) whose runs ran on the later,
 #: faster host of 2026-12-20; their wall-clock figures compare only with each other.
-LATER_HOST_ROOTS = ("cai_rl_v5", "smorl_v7")
+LATER_HOST_ROOTS = ("cai_rl_v5", "cai_rl_v6", "smorl_v7", "smorl_v8")
 
 
 def _later_host(command: str) -> bool:
@@ -163,14 +163,14 @@ def cai_rl() -> list[str]:
     if data is None:
         return _missing("cai_rl/summary.json")
     lines = [
-        "**CAI in RL** (`examples/cai_ddpg_her.py`, one seed each; success of deterministic test "
+        "**CAI in RL** (`examples/cai_ddpg_her.py`, one seed per row; success of deterministic test "
         "episodes; curves in `benchmarks/results/cai_rl/`), "
         + ", ".join(f"`{c}`" for c in data.get("commands", [data.get("command")]))
         + ":",
         "",
-        "| env | variant | CAI model | targets | episodes | last success | best | to 0.6 "
+        "| env | variant | seed | CAI model | targets | episodes | last success | best | to 0.6 "
         "| to 0.9 | moved / lifted (last) | s / episode |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for run in data["runs"]:
         mult = run.get("cai_multiplier", -1)
@@ -179,7 +179,7 @@ def cai_rl() -> list[str]:
             precision = "bf16" if run.get("cai_bf16", True) else "fp32"
             steps = "paper" if mult < 0 else f"{mult:g}"
             initial = run.get("cai_multiplier_initial", 8.0)
-            if initial != 8.0:  # the reference's first call: 8 updates per transition
+            if mult >= 0:  # the first call's multiplier (the reference's: x8)
                 steps += f" (first x{initial:g})"
             cai = f"x{steps} {precision} {run.get('cai_variance_head', 'shared')}"
         targets = "per update" if run.get("target_update") == "update" else "per episode"
@@ -187,7 +187,8 @@ def cai_rl() -> list[str]:
             f" of {run['target_episodes']} (partial)" if run["partial"] else ""
         )
         lines.append(
-            f"| {run['env']} | {run['variant']} | {cai} | {targets} | {episodes} | "
+            f"| {run['env']} | {run['variant']} | {run.get('seed', 0)} | {cai} | {targets} | "
+            f"{episodes} | "
             f"{_fmt(run['last_success_rate'])} | {_fmt(run['best_success_rate'])} | "
             f"{_fmt(run['episodes_to_0.6'], '.0f')} | {_fmt(run['episodes_to_0.9'], '.0f')} | "
             f"{_fmt(run['last_object_moved'])} / {_fmt(run['last_object_lifted'])} | "
@@ -196,8 +197,8 @@ def cai_rl() -> list[str]:
     lines += [
         "",
         "_CAI model_: model updates per new transition after the first training call (REFERENCE "
-        "gives 4 for `all` / `act` and 2 otherwise; the authors' released CAI-all config uses 2; "
-        "x8 at the first call unless marked), "
+        "gives 4 for `all` / `act` and 2 otherwise; the authors' released CAI-all config uses 2), "
+        "and at the first call (the reference's: x8), "
         "the training precision, and the variance head (`shared`, or the release's spectral-norm "
         "head, `spectral`). _targets_: soft target updates after every DDPG update (the "
         "release) or once per episode. "

@@ -60,6 +60,8 @@ def one_thread():
             "0",
             "--workspace",
             "reachable",
+            "--goal-density",
+            "per_object",
         ],
     ],
     ids=[
@@ -67,7 +69,7 @@ def one_thread():
         "attention-push-ood",
         "flat",
         "concat-ablation",
-        "random-hand-chained-reachable",
+        "random-hand-chained-reachable-per-object-goals",
     ],
 )
 def test_smoke_run_of_each_mode(extra, tmp_path):
@@ -147,6 +149,8 @@ def test_bad_input_is_refused_before_anything_is_written(tmp_path):
         ["--hand-start", "corner"],
         ["--chain-subgoals", "-1"],
         ["--workspace", "huge"],
+        ["--goal-density", "per-puck"],
+        ["--slot-presence", "all"],
         ["--aggregation", "concat", "--policy", "flat"],
         ["--aggregation", "concat", "--n-objects", "2", "--eval-n-objects", "3"],
     ):

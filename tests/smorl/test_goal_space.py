@@ -32,6 +32,47 @@ def test_density_fits_and_samples_reproducibly():
     )
 
 
+def test_per_object_density_samples_each_object_where_it_has_been():
+    # 3 objects in separate regions (x near 0, 1, 2); object 2 is absent half the time
+    where = torch.rand(400, 3, 2) * 0.1 + torch.tensor([0.0, 1.0, 2.0])[:, None]
+    what = torch.eye(3).expand(400, 3, 3)
+    present = torch.ones(400, 3, dtype=torch.bool)
+    present[::2, 2] = False
+    density = GoalSpaceDensity(2, what_alpha=0.5).fit(where, present, what=what)
+    assert density.what_points.shape == (1000, 3)
+    ids = torch.tensor([0, 1, 2] * 300)
+    g = torch.Generator().manual_seed(0)
+    goals = density.sample(900, what=torch.eye(3)[ids], generator=g)
+    for k in range(3):
+        x = goals[ids == k, 0]
+        assert x.min() > k - 0.1 and x.max() < k + 0.2, (k, x.min(), x.max())
+    # an appearance matching nothing within alpha takes its nearest object's positions
+    near_1 = density.sample(50, what=torch.tensor([[0.0, 2.0, 0.0]]).expand(50, 3))
+    assert (near_1[:, 0] > 0.9).all() and (near_1[:, 0] < 1.2).all()
+    # without what= it is the pooled density
+    pooled = density.sample(3000, generator=torch.Generator().manual_seed(1))
+    assert 0.3 < float((pooled[:, 0] < 0.5).float().mean()) < 0.5
+    clone = GoalSpaceDensity(2, what_alpha=0.5)
+    clone.load_state_dict(density.state_dict())
+    assert torch.equal(clone.what_points, density.what_points)
+    assert torch.equal(
+        clone.sample(9, what=torch.eye(3)[ids[:9]], generator=torch.Generator().manual_seed(3)),
+        density.sample(9, what=torch.eye(3)[ids[:9]], generator=torch.Generator().manual_seed(3)),
+    )
+
+
+def test_per_object_density_errors():
+    with pytest.raises(ValueError, match="what_alpha must be a number > 0"):
+        GoalSpaceDensity(2, what_alpha=0)
+    with pytest.raises(ValueError, match="samples per object: fit it with what="):
+        GoalSpaceDensity(2, what_alpha=0.5).fit(torch.rand(10, 3, 2))
+    density = GoalSpaceDensity(2, what_alpha=0.5).fit(
+        torch.rand(10, 3, 2), what=torch.eye(3).expand(10, 3, 3)
+    )
+    with pytest.raises(ValueError, match=r"what must be \[4, 3\]"):
+        density.sample(4, what=torch.eye(3))
+
+
 def test_density_errors():
     with pytest.raises(RuntimeError, match="before fit"):
         GoalSpaceDensity(2).sample(1)

@@ -58,7 +58,7 @@ def sample_slot_goals(
     choice = torch.multinomial(flat_present, 1, generator=generator).squeeze(-1)
     what = slots.get("what").reshape(-1, *slots.get("what").shape[-2:])
     what = what[torch.arange(what.shape[0]), choice]
-    where = density.sample(what.shape[0], generator=generator).to(what.device)
+    where = density.sample(what.shape[0], what=what, generator=generator).to(what.device)
     return TensorDict(
         {"what": what.reshape(*batch, -1), "where": where.reshape(*batch, -1)}, batch_size=batch
     )

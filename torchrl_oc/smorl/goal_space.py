@@ -5,6 +5,14 @@ goal by keeping one slot's appearance and giving it a position "sampled from a d
 fitted to positions seen in the pre-training data". :class:`GoalSpaceDensity` is that
 distribution: a Gaussian kernel density estimate (Scott's bandwidth per dimension) over the
 ``where`` of the present slots of the data, clipped to the box the data spans.
+
+With ``what_alpha`` the density is per object: a goal for a slot with appearance ``what`` draws
+its position from the fitted points of slots whose ``what`` lies within ``what_alpha`` of it
+(the nearest ones when none does), with the kernel bandwidth of that object's points (the
+points are grouped by ``what`` at :meth:`fit`, greedily within ``what_alpha``). That keeps each object's goals where that object has been
+seen: learned slots' ``where`` of the arm (the centroid and spread of the whole arm's mask) and
+of a puck lie in different regions, and a pooled density gives a third of a 2-puck scene's
+imagined puck goals an arm's position and spread, which no push can reach.
 """
 
 from __future__ import annotations
@@ -29,6 +37,9 @@ class GoalSpaceDensity(nn.Module):
     Keyword Args:
         max_points (int): points kept by :meth:`fit` (a uniform subsample). Defaults to 10000.
         bandwidth_scale (float): multiplies Scott's bandwidth. Defaults to 1.
+        what_alpha (float, optional): per-object sampling (see the module docstring): the
+            largest ``what`` distance of a fitted point to the goal's ``what`` (e.g. the
+            matching reward's ``alpha``). ``None`` (default): one density pooled over all slots.
 
     Examples:
         >>> import torch
@@ -39,24 +50,53 @@ class GoalSpaceDensity(nn.Module):
         >>> goals = density.sample(5, generator=torch.Generator().manual_seed(1))
         >>> goals.shape, bool(((goals >= 0) & (goals <= 1)).all())
         (torch.Size([5, 2]), True)
+
+        Per object: slot 0 (``what`` 0) is always near 0, slot 1 (``what`` 1) near 10:
+
+        >>> where = torch.stack([torch.rand(500, 2), 10 + torch.rand(500, 2)], 1)
+        >>> what = torch.tensor([[0.0], [1.0]]).expand(500, 2, 1)
+        >>> density = GoalSpaceDensity(2, what_alpha=0.5).fit(where, what=what)
+        >>> goals = density.sample(4, what=torch.tensor([[0.0], [1.0], [1.0], [0.1]]))
+        >>> (goals[:, 0] > 5).tolist()
+        [False, True, True, False]
     """
 
-    def __init__(self, dim: int, *, max_points: int = 10000, bandwidth_scale: float = 1.0) -> None:
+    def __init__(
+        self,
+        dim: int,
+        *,
+        max_points: int = 10000,
+        bandwidth_scale: float = 1.0,
+        what_alpha: float | None = None,
+    ) -> None:
         super().__init__()
         if isinstance(dim, bool) or not isinstance(dim, int) or dim < 1:
             raise ValueError(f"dim must be a positive int, got {dim!r}.")
         if not (isinstance(bandwidth_scale, (int, float)) and bandwidth_scale >= 0):
             raise ValueError(f"bandwidth_scale must be >= 0, got {bandwidth_scale!r}.")
+        if what_alpha is not None and not (
+            isinstance(what_alpha, (int, float)) and not isinstance(what_alpha, bool)
+            and what_alpha > 0
+        ):  # fmt: skip
+            raise ValueError(f"what_alpha must be a number > 0 or None, got {what_alpha!r}.")
         self.dim, self.max_points, self.bandwidth_scale = dim, int(max_points), bandwidth_scale
+        self.what_alpha = None if what_alpha is None else float(what_alpha)
         self.register_buffer("points", torch.zeros(0, dim))
+        self.register_buffer("what_points", torch.zeros(0, 0))
+        self.register_buffer("point_bandwidth", torch.zeros(0, dim))
         self.register_buffer("bandwidth", torch.zeros(dim))
         self.register_buffer("low", torch.zeros(dim))
         self.register_buffer("high", torch.zeros(dim))
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
-        points = state_dict.get(prefix + "points")
-        if points is not None:  # the number of fitted points is data-dependent
-            self.points = torch.empty_like(points)
+        for name in (
+            "points",
+            "what_points",
+            "point_bandwidth",
+        ):  # the number of fitted points is data-dependent
+            saved = state_dict.get(prefix + name)
+            if saved is not None:
+                setattr(self, name, torch.empty_like(saved))
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     @property
@@ -69,6 +109,7 @@ class GoalSpaceDensity(nn.Module):
         where: torch.Tensor,
         present: torch.Tensor | None = None,
         *,
+        what: torch.Tensor | None = None,
         generator: torch.Generator | None = None,
     ) -> GoalSpaceDensity:
         """Fit to the positions of the present slots.
@@ -78,6 +119,8 @@ class GoalSpaceDensity(nn.Module):
             present (torch.Tensor, optional): ``[*B, K]`` bool; ``None``: all present.
 
         Keyword Args:
+            what (torch.Tensor, optional): ``[*B, K, D_what]`` the slots' appearances; needed
+                with ``what_alpha`` (per-object sampling), ignored without it.
             generator (torch.Generator, optional): for the subsample.
 
         Returns:
@@ -86,12 +129,22 @@ class GoalSpaceDensity(nn.Module):
         if where.shape[-1] < self.dim:
             raise ValueError(f"where has size {where.shape[-1]} < dim={self.dim}.")
         points = where[..., : self.dim].reshape(-1, self.dim).float()
+        keys = None
+        if self.what_alpha is not None:
+            if what is None or what.shape[:-1] != where.shape[:-1]:
+                raise ValueError(
+                    f"GoalSpaceDensity(what_alpha={self.what_alpha}) samples per object: fit it "
+                    f"with what= of shape [{', '.join(map(str, where.shape[:-1]))}, D_what] "
+                    f"(the slots' appearances), got {None if what is None else tuple(what.shape)}."
+                )
+            keys = what.reshape(-1, what.shape[-1]).float()
         if present is not None:
             if present.shape != where.shape[:-1]:
                 raise ValueError(
                     f"present has shape {tuple(present.shape)}; expected {tuple(where.shape[:-1])}."
                 )
             points = points[present.reshape(-1).bool()]
+            keys = None if keys is None else keys[present.reshape(-1).bool()]
         if points.shape[0] < 2:
             raise ValueError(
                 f"GoalSpaceDensity.fit needs at least 2 present positions, got {points.shape[0]}."
@@ -101,19 +154,62 @@ class GoalSpaceDensity(nn.Module):
         if points.shape[0] > self.max_points:
             keep = torch.randperm(points.shape[0], generator=generator)[: self.max_points]
             points = points[keep]
+            keys = None if keys is None else keys[keep]
         n = points.shape[0]
         scott = n ** (-1.0 / (self.dim + 4))
         self.points = points.clone()
+        self.what_points = torch.zeros(0, 0) if keys is None else keys.clone()
+        self.point_bandwidth = (
+            torch.zeros(0, self.dim) if keys is None else self._object_bandwidths(points, keys)
+        )
         self.bandwidth = points.std(0) * scott * self.bandwidth_scale
         self.low, self.high = points.min(0).values, points.max(0).values
         return self
 
-    def sample(self, n: int, *, generator: torch.Generator | None = None) -> torch.Tensor:
-        """``n`` positions ``[n, dim]``: a fitted point plus Gaussian noise, clipped to the data box."""
+    def _object_bandwidths(self, points: torch.Tensor, keys: torch.Tensor) -> torch.Tensor:
+        """``[P, dim]``: Scott's bandwidth of each point's object, the points grouped greedily
+        (the first ungrouped point and every ungrouped one within ``what_alpha`` of it)."""
+        group = torch.full((points.shape[0],), -1, dtype=torch.long)
+        bandwidth = torch.zeros_like(points)
+        g = 0
+        while bool((group < 0).any()):
+            first = int((group < 0).nonzero()[0, 0])
+            members = (group < 0) & ((keys - keys[first]).norm(dim=-1) < self.what_alpha)
+            group[members] = g
+            m = int(members.sum())
+            std = points[members].std(0) if m > 1 else torch.zeros(self.dim)
+            bandwidth[members] = std * m ** (-1.0 / (self.dim + 4)) * self.bandwidth_scale
+            g += 1
+        return bandwidth
+
+    def sample(
+        self,
+        n: int,
+        *,
+        what: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """``n`` positions ``[n, dim]``: a fitted point plus Gaussian noise, clipped to the data box.
+
+        With ``what_alpha`` and ``what`` (``[n, D_what]``, the goals' appearances), each point is
+        drawn among those of the same object (see the module docstring).
+        """
         if not self.fitted:
             raise RuntimeError("GoalSpaceDensity.sample before fit(): fit it to pre-training data.")
-        idx = torch.randint(self.points.shape[0], (n,), generator=generator)
-        noise = torch.randn(n, self.dim, generator=generator) * self.bandwidth
+        if self.what_alpha is not None and what is not None:
+            if what.shape != (n, self.what_points.shape[-1]):
+                raise ValueError(
+                    f"what must be [{n}, {self.what_points.shape[-1]}] (one appearance per "
+                    f"goal), got {tuple(what.shape)}."
+                )
+            dist = torch.cdist(what.float().to(self.what_points.device), self.what_points)
+            same = (dist < self.what_alpha) | (dist <= dist.min(-1, keepdim=True).values)
+            idx = torch.multinomial(same.float(), 1, generator=generator).squeeze(-1)
+            bandwidth = self.point_bandwidth[idx]
+        else:
+            idx = torch.randint(self.points.shape[0], (n,), generator=generator)
+            bandwidth = self.bandwidth
+        noise = torch.randn(n, self.dim, generator=generator) * bandwidth
         return torch.maximum(torch.minimum(self.points[idx] + noise, self.high), self.low)
 
     def mean_std(self) -> tuple[torch.Tensor, torch.Tensor]:

@@ -203,9 +203,9 @@ class SMORLRelabeler:
             source[fut_rows[found]] = FUTURE
             imag_rows = torch.cat([imag_rows, fut_rows[~found]])
         if imag_rows.numel():
-            goal_where[imag_rows] = self.density.sample(imag_rows.numel(), generator=generator).to(
-                goal_where
-            )
+            goal_where[imag_rows] = self.density.sample(
+                imag_rows.numel(), what=goal_what[imag_rows], generator=generator
+            ).to(goal_where)
             source[imag_rows] = IMAGINED
         goal_key = _as_tuple(self.goal_key)
         batch.set((*goal_key, "where"), goal_where)
