@@ -8,7 +8,10 @@ under random actions, with the ground-truth segmentation, this labels each prese
 encoder's frames (and of the goal images) by the entity most of its pixels (those where its mask
 is the largest) belong to, for each rule of :data:`torchrl_oc.smorl.SLOT_PRESENCE`, and records
 per label the ranges of the soft area, the hard area and the spread ``sqrt(sx * sy)`` of
-``where`` that the rules threshold::
+``where`` that the rules threshold. On the object slots it then fits the goal-space density
+both ways (:class:`~torchrl_oc.smorl.GoalSpaceDensity`, pooled and per object with
+``what_alpha``) and counts the imagined goals of puck slots that get an arm-like position
+(a spread nearer the arm slots' median than the puck slots')::
 
     python benchmarks/slot_presence.py --encoder benchmarks/results/slots/slots.pt
 
@@ -26,7 +29,7 @@ from pathlib import Path
 import torch
 from tqdm.auto import tqdm
 
-from torchrl_oc.smorl import SLOT_PRESENCE, make_slot_transform, make_smorl_env
+from torchrl_oc.smorl import SLOT_PRESENCE, GoalSpaceDensity, make_slot_transform, make_smorl_env
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results" / "slot_presence.json"
@@ -83,6 +86,35 @@ def summarise(values: list[float]) -> dict:
     return {"n": len(values), "min": float(t.min()), "max": float(t.max()), "mean": float(t.mean())}
 
 
+def goal_density_check(object_slots, args) -> dict:
+    """Imagined goals for the puck slots: the share with an arm-like spread, pooled vs per object."""
+    slots = torch.stack([s for s, _ in object_slots])
+    puck = torch.tensor([[lab == "puck" for lab in labels] for _, labels in object_slots])
+    robot = torch.tensor([[lab == "robot" for lab in labels] for _, labels in object_slots])
+    present = slots["present"]
+    where, what = slots["where"], slots["what"]
+    spread = lambda w: (w[..., 2] * w[..., 3]).clamp_min(0).sqrt()  # noqa: E731
+    pucks = puck & present
+    puck_median = float(spread(where)[pucks].median())
+    robot_median = float(spread(where)[robot & present].median())
+    # arm-like: a spread nearer the arm's median than the pucks'
+    cut = (puck_median + robot_median) / 2
+    out = {"puck_spread_median": puck_median, "robot_spread_median": robot_median}
+    out.update(arm_like_above=cut, alpha=args.alpha)
+    for name, alpha in (("pooled", None), ("per_object", args.alpha)):
+        density = GoalSpaceDensity(4, what_alpha=alpha).fit(
+            where, present, what=what, generator=torch.Generator().manual_seed(args.seed)
+        )
+        goals = density.sample(
+            int(pucks.sum()), what=what[pucks], generator=torch.Generator().manual_seed(args.seed)
+        )
+        out[name] = {
+            "goals": goals.shape[0],
+            "share_arm_like": float((spread(goals) > cut).float().mean()),
+        }
+    return out
+
+
 def measure(args, presence: str) -> dict:
     env = make_smorl_env(
         args.n_objects,
@@ -93,10 +125,11 @@ def measure(args, presence: str) -> dict:
         segmentation=True,
     )
     env.set_seed(args.seed)
+    torch.manual_seed(args.seed)  # the random actions
     encoder = env.transform[0]
     ranges = defaultdict(lambda: defaultdict(list))
     frames, goals = defaultdict(list), defaultdict(list)
-    first_goal_share = []
+    first_goal_share, object_slots = [], []
     for _ in tqdm(range(args.episodes), desc=presence, leave=False):
         with torch.no_grad():
             td = env.rollout(args.steps)
@@ -111,6 +144,10 @@ def measure(args, presence: str) -> dict:
         labels = slot_labels(first["mask"], td["segmentation"][0], args.n_objects)
         present = [lab for lab, p in zip(labels, first["present"].tolist(), strict=True) if p]
         first_goal_share.append(sum(lab == "puck" for lab in present) / max(len(present), 1))
+        for t in range(td.shape[0]):
+            labels = slot_labels(td["next", "slots", "mask"][t], td["next", "segmentation"][t],
+                                 args.n_objects)  # fmt: skip
+            object_slots.append((td["next", "slots"][t], labels))
     env.close()
     mean = lambda v: sum(v) / len(v)  # noqa: E731
     return {
@@ -118,6 +155,7 @@ def measure(args, presence: str) -> dict:
         "frames": {k: mean(v) for k, v in frames.items()},
         "goal_images": {k: mean(v) for k, v in goals.items()},
         "training_goals_that_are_pucks": mean(first_goal_share),
+        "imagined_puck_goals": goal_density_check(object_slots, args),
         "ranges": {
             label: {name: summarise(v) for name, v in per.items()} for label, per in ranges.items()
         },
@@ -131,6 +169,7 @@ def main(argv=None) -> dict:
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--steps", type=int, default=50)
     p.add_argument("--seed", type=int, default=5)
+    p.add_argument("--alpha", type=float, default=0.3, help="what_alpha of the per-object density")
     p.add_argument("--out", type=Path, default=OUT)
     args = p.parse_args(argv)
     torch.set_num_threads(1)
@@ -149,7 +188,8 @@ def main(argv=None) -> dict:
     for presence, r in result["rules"].items():
         tqdm.write(
             f"{presence}: frames {r['frames']}, goal images {r['goal_images']}, "
-            f"training goals on pucks {r['training_goals_that_are_pucks']:.2f}"
+            f"training goals on pucks {r['training_goals_that_are_pucks']:.2f}, imagined puck "
+            f"goals {r['imagined_puck_goals']}"
         )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")

@@ -11,8 +11,9 @@ its position from the fitted points of slots whose ``what`` lies within ``what_a
 (the nearest ones when none does), with the kernel bandwidth of that object's points (the
 points are grouped by ``what`` at :meth:`fit`, greedily within ``what_alpha``). That keeps each object's goals where that object has been
 seen: learned slots' ``where`` of the arm (the centroid and spread of the whole arm's mask) and
-of a puck lie in different regions, and a pooled density gives a third of a 2-puck scene's
-imagined puck goals an arm's position and spread, which no push can reach.
+of a puck lie in different regions, and a pooled density gives 34 % of a 2-puck scene's
+imagined puck goals an arm-like spread, which no push can reach (none per object;
+``benchmarks/results/slot_presence.json``).
 """
 
 from __future__ import annotations

@@ -233,7 +233,7 @@ class SlotEncoderTransform(Transform):
             sub-goal composer take every present slot; a uniform mask over the image has spread
             0.577. ``None`` (default) keeps every slot. On ``MultiObjectRearrange`` frames the
             committed encoder's two background slots have spreads 0.52-0.75, the arm's at most
-            0.24 and the pucks' at most 0.08 (``benchmarks/results/slot_presence.json``);
+            0.23 and the pucks' at most 0.09 (``benchmarks/results/slot_presence.json``);
             ``torchrl_oc.smorl.SLOT_PRESENCE["objects"]`` uses 0.4.
         frozen (bool): freeze the model (see above). Defaults to ``True``.
         check_range (bool): check that float pixels lie in ``[0, 1]`` (one device sync per
