@@ -18,7 +18,7 @@ folder name comes from the run's ``config.json``; ``_h<H>`` is added for a ``--h
 than the mode's default, ``_concat`` for the no-attention ablation (``--aggregation concat``), ``_handrandom`` for
 ``--hand-start random``, ``_reachable`` for ``--workspace reachable``, ``_objects`` for visual
 runs with ``--slot-presence objects`` (the visual runs before the option counted every slot as
-present: ``area``), ``_chain`` (``_chain<k>``) for
+present: ``area``), ``_perobject`` for ``--goal-density per_object``, ``_chain`` (``_chain<k>``) for
 ``--chain-subgoals 0`` (``k``),
 ``_<k>k`` for a budget other than the first runs' 30,000 env steps, and ``_eval<m>obj`` when it
 was evaluated on another number of objects), draws one overlay PNG per number of training
@@ -74,6 +74,8 @@ def run_name(config: dict) -> str:
         name += f"_{config['workspace']}"
     if config["representation"] == "slots" and slot_presence(config) != "area":
         name += f"_{slot_presence(config)}"
+    if config.get("goal_density", "pooled") != "pooled":
+        name += "_perobject"
     chain = int(config.get("chain_subgoals", 1))
     if chain != 1:  # training sub-goals per physical reset; 0: 2N - 1
         name += "_chain" if chain == 0 else f"_chain{chain}"
@@ -113,6 +115,7 @@ def summarize(run_dir: Path) -> dict:
         "action_scale": float(config.get("action_scale", 0.05)),
         "workspace": config.get("workspace", "table"),
         "slot_presence": slot_presence(config),
+        "goal_density": config.get("goal_density", "pooled"),
         "compiled": config.get("compile", "False") == "True",
         "eval_episodes": int(config["eval_episodes"]),
         "last_avg_final_distance": last.get("avg_final_distance"),
