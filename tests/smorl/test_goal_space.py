@@ -39,7 +39,7 @@ def test_per_object_density_samples_each_object_where_it_has_been():
     present = torch.ones(400, 3, dtype=torch.bool)
     present[::2, 2] = False
     density = GoalSpaceDensity(2, what_alpha=0.5).fit(where, present, what=what)
-    assert density.what_points.shape == (1000, 3)
+    assert density.group_size.tolist() == [400, 400, 200]
     ids = torch.tensor([0, 1, 2] * 300)
     g = torch.Generator().manual_seed(0)
     goals = density.sample(900, what=torch.eye(3)[ids], generator=g)
@@ -54,7 +54,7 @@ def test_per_object_density_samples_each_object_where_it_has_been():
     assert 0.3 < float((pooled[:, 0] < 0.5).float().mean()) < 0.5
     clone = GoalSpaceDensity(2, what_alpha=0.5)
     clone.load_state_dict(density.state_dict())
-    assert torch.equal(clone.what_points, density.what_points)
+    assert torch.equal(clone.group_what, density.group_what)
     assert torch.equal(
         clone.sample(9, what=torch.eye(3)[ids[:9]], generator=torch.Generator().manual_seed(3)),
         density.sample(9, what=torch.eye(3)[ids[:9]], generator=torch.Generator().manual_seed(3)),

@@ -6,13 +6,13 @@ fitted to positions seen in the pre-training data". :class:`GoalSpaceDensity` is
 distribution: a Gaussian kernel density estimate (Scott's bandwidth per dimension) over the
 ``where`` of the present slots of the data, clipped to the box the data spans.
 
-With ``what_alpha`` the density is per object: a goal for a slot with appearance ``what`` draws
-its position from the fitted points of slots whose ``what`` lies within ``what_alpha`` of it
-(the nearest ones when none does), with the kernel bandwidth of that object's points (the
-points are grouped by ``what`` at :meth:`fit`, greedily within ``what_alpha``). That keeps each object's goals where that object has been
-seen: learned slots' ``where`` of the arm (the centroid and spread of the whole arm's mask) and
-of a puck lie in different regions, and a pooled density gives 34 % of a 2-puck scene's
-imagined puck goals an arm-like spread, which no push can reach (none per object;
+With ``what_alpha`` the density is per object. :meth:`fit` groups the points by ``what``
+(greedily: the first ungrouped point and every ungrouped one within ``what_alpha`` of it), and a
+goal for a slot with appearance ``what`` draws its position from the group whose mean ``what``
+is nearest, with that group's kernel bandwidth. That keeps each object's goals where that object
+has been seen: learned slots' ``where`` of the arm (the centroid and spread of the whole arm's
+mask) and of a puck lie in different regions, and a pooled density gives 34 % of a 2-puck
+scene's imagined puck goals an arm-like spread, which no push can reach (none per object;
 ``benchmarks/results/slot_presence.json``).
 """
 
@@ -83,18 +83,19 @@ class GoalSpaceDensity(nn.Module):
         self.dim, self.max_points, self.bandwidth_scale = dim, int(max_points), bandwidth_scale
         self.what_alpha = None if what_alpha is None else float(what_alpha)
         self.register_buffer("points", torch.zeros(0, dim))
-        self.register_buffer("what_points", torch.zeros(0, 0))
-        self.register_buffer("point_bandwidth", torch.zeros(0, dim))
+        # per object: the points sorted by group, each group's mean what, first point, size
+        # and bandwidth
+        self.register_buffer("group_what", torch.zeros(0, 0))
+        self.register_buffer("group_start", torch.zeros(0, dtype=torch.long))
+        self.register_buffer("group_size", torch.zeros(0, dtype=torch.long))
+        self.register_buffer("group_bandwidth", torch.zeros(0, dim))
         self.register_buffer("bandwidth", torch.zeros(dim))
         self.register_buffer("low", torch.zeros(dim))
         self.register_buffer("high", torch.zeros(dim))
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
-        for name in (
-            "points",
-            "what_points",
-            "point_bandwidth",
-        ):  # the number of fitted points is data-dependent
+        # the number of fitted points and of groups is data-dependent
+        for name in ("points", "group_what", "group_start", "group_size", "group_bandwidth"):
             saved = state_dict.get(prefix + name)
             if saved is not None:
                 setattr(self, name, torch.empty_like(saved))
@@ -158,30 +159,29 @@ class GoalSpaceDensity(nn.Module):
             keys = None if keys is None else keys[keep]
         n = points.shape[0]
         scott = n ** (-1.0 / (self.dim + 4))
-        self.points = points.clone()
-        self.what_points = torch.zeros(0, 0) if keys is None else keys.clone()
-        self.point_bandwidth = (
-            torch.zeros(0, self.dim) if keys is None else self._object_bandwidths(points, keys)
-        )
+        self.points = points.clone() if keys is None else self._fit_groups(points, keys)
         self.bandwidth = points.std(0) * scott * self.bandwidth_scale
         self.low, self.high = points.min(0).values, points.max(0).values
         return self
 
-    def _object_bandwidths(self, points: torch.Tensor, keys: torch.Tensor) -> torch.Tensor:
-        """``[P, dim]``: Scott's bandwidth of each point's object, the points grouped greedily
-        (the first ungrouped point and every ungrouped one within ``what_alpha`` of it)."""
+    def _fit_groups(self, points: torch.Tensor, keys: torch.Tensor) -> torch.Tensor:
+        """Group the points by ``what`` (see the module docstring); the points sorted by group."""
         group = torch.full((points.shape[0],), -1, dtype=torch.long)
-        bandwidth = torch.zeros_like(points)
-        g = 0
+        whats, bandwidths, sizes = [], [], []
         while bool((group < 0).any()):
             first = int((group < 0).nonzero()[0, 0])
             members = (group < 0) & ((keys - keys[first]).norm(dim=-1) < self.what_alpha)
-            group[members] = g
+            group[members] = len(sizes)
             m = int(members.sum())
             std = points[members].std(0) if m > 1 else torch.zeros(self.dim)
-            bandwidth[members] = std * m ** (-1.0 / (self.dim + 4)) * self.bandwidth_scale
-            g += 1
-        return bandwidth
+            bandwidths.append(std * m ** (-1.0 / (self.dim + 4)) * self.bandwidth_scale)
+            whats.append(keys[members].mean(0))
+            sizes.append(m)
+        self.group_what = torch.stack(whats)
+        self.group_size = torch.tensor(sizes, dtype=torch.long)
+        self.group_start = torch.cumsum(self.group_size, 0) - self.group_size
+        self.group_bandwidth = torch.stack(bandwidths)
+        return points[torch.argsort(group, stable=True)].clone()
 
     def sample(
         self,
@@ -193,20 +193,23 @@ class GoalSpaceDensity(nn.Module):
         """``n`` positions ``[n, dim]``: a fitted point plus Gaussian noise, clipped to the data box.
 
         With ``what_alpha`` and ``what`` (``[n, D_what]``, the goals' appearances), each point is
-        drawn among those of the same object (see the module docstring).
+        drawn from the group of the goal's object (see the module docstring).
         """
         if not self.fitted:
             raise RuntimeError("GoalSpaceDensity.sample before fit(): fit it to pre-training data.")
         if self.what_alpha is not None and what is not None:
-            if what.shape != (n, self.what_points.shape[-1]):
+            if what.shape != (n, self.group_what.shape[-1]):
                 raise ValueError(
-                    f"what must be [{n}, {self.what_points.shape[-1]}] (one appearance per "
+                    f"what must be [{n}, {self.group_what.shape[-1]}] (one appearance per "
                     f"goal), got {tuple(what.shape)}."
                 )
-            dist = torch.cdist(what.float().to(self.what_points.device), self.what_points)
-            same = (dist < self.what_alpha) | (dist <= dist.min(-1, keepdim=True).values)
-            idx = torch.multinomial(same.float(), 1, generator=generator).squeeze(-1)
-            bandwidth = self.point_bandwidth[idx]
+            # the nearest group, then a uniform point of it (torch.multinomial over all the
+            # points of the nearest-what mask took 25 ms for 128 goals and 6,000 points)
+            g = torch.cdist(what.float().to(self.group_what.device), self.group_what).argmin(-1)
+            u = torch.rand(n, generator=generator)
+            offset = (u * self.group_size[g]).long().clamp_max(self.group_size[g] - 1)
+            idx = self.group_start[g] + offset
+            bandwidth = self.group_bandwidth[g]
         else:
             idx = torch.randint(self.points.shape[0], (n,), generator=generator)
             bandwidth = self.bandwidth
