@@ -280,7 +280,7 @@ class TestSlotGeometry:
             SlotEncoderTransform(_model(), what_masks="argmax")
         with pytest.raises(ValueError, match="present_masks must be 'hard' or 'soft'"):
             SlotEncoderTransform(_model(), present_masks="argmax")
-        for bad in (0, -0.1, "0.4"):
+        for bad in (0, -0.1, "0.4", True):
             with pytest.raises(ValueError, match="background_spread is a spread"):
                 SlotEncoderTransform(_model(), background_spread=bad)
 

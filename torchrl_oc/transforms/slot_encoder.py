@@ -225,8 +225,9 @@ class SlotEncoderTransform(Transform):
             ``"soft"`` (default): the mean of its soft mask; ``"hard"``: the fraction of pixels
             where its mask is the largest. With ``"soft"``, a slot that is largest nowhere (it
             depicts nothing, and gets ``what = 0``) still counts as present when its faint mask
-            adds up to the threshold; the committed pixel encoder has one or two such slots per
-            ``MultiObjectRearrange`` frame.
+            adds up to the threshold; the committed pixel encoder has 0.3 such slots per
+            ``MultiObjectRearrange`` frame and 1.8 per goal image
+            (``benchmarks/results/slot_presence.json``).
         background_spread (float, optional): a slot whose mask is spread like the background
             (the geometric mean of the spreads ``sqrt(sx * sy)`` of ``where`` above this) is not
             present. SMORL's goals and sub-goals are objects, and the goal sampler and the
@@ -335,7 +336,9 @@ class SlotEncoderTransform(Transform):
         if present_masks not in ("hard", "soft"):
             raise ValueError(f"present_masks must be 'hard' or 'soft', got {present_masks!r}.")
         if background_spread is not None and not (
-            isinstance(background_spread, (int, float)) and background_spread > 0
+            isinstance(background_spread, (int, float))
+            and not isinstance(background_spread, bool)
+            and background_spread > 0
         ):
             raise ValueError(
                 "background_spread is a spread in image coordinates > 0 (a uniform mask has "
