@@ -14,6 +14,11 @@ threshold), for arm and puck goals; for puck goals also the arm's own distance t
 position and to the puck after the first and the last step (the arm to the goal near 0: the
 policy reaches for the goal spot instead of pushing the puck there; the arm to the puck near 0:
 it goes to the puck). (Episodes overwritten by a full buffer are not counted.)
+
+Ground-truth slots tell the arm by its one-hot ``what`` (id 0). Learned slots
+(``--representation slots``) have a colour as ``what``: the arm's slots are those within the
+run's ``--alpha`` of the robot colour its encoder checkpoint was trained with (``robot_rgba``),
+and distances are in ``where`` units (image coordinates, spread included).
 """
 
 from __future__ import annotations
@@ -25,6 +30,21 @@ from pathlib import Path
 
 import torch
 from tensordict import TensorDict
+
+
+def arm_test(config: dict):
+    """``what [..., D] -> bool [...]``: whether a slot (or goal) is the arm's."""
+    if config["representation"] == "gt":
+        return lambda what: what.argmax(-1) == 0
+    from torchrl_oc.modules import load_slot_model
+
+    _, meta = load_slot_model(config["encoder"])
+    rgba = meta.get("robot_rgba")
+    if rgba is None:
+        sys.exit(f"The encoder {config['encoder']} records no robot_rgba: the arm cannot be told.")
+    robot = torch.tensor(rgba[:3], dtype=torch.float32)
+    alpha = float(config["alpha"])
+    return lambda what: (what.float() - robot).norm(dim=-1) < alpha
 
 
 def main() -> None:
@@ -46,15 +66,20 @@ def main() -> None:
     data = storage[:n]
     reward = data["next", "reward"].reshape(-1, horizon)
     start, final = -reward[:, 0], -reward[:, -1]
-    is_arm = data["goal", "what"].argmax(-1).reshape(-1, horizon)[:, 0] == 0
-    # the arm's own distance to the goal position (the arm is the slot whose what is id 0): in
-    # puck-goal episodes it tells whether the policy pushes or just reaches for the goal spot
     slots = data["next", "slots"]
-    arm = slots["what"].argmax(-1) == 0  # [n, K]
+    is_arm_what = arm_test(config)
+    is_arm = is_arm_what(data["goal", "what"]).reshape(-1, horizon)[:, 0]
+    # the arm's own distance to the goal position: in puck-goal episodes it tells whether the
+    # policy pushes or just reaches for the goal spot
+    arm = is_arm_what(slots["what"]) & slots["present"]  # [n, K]
+    arm = arm & (arm.cumsum(-1) == 1)  # one arm slot per step
     arm_xy = (slots["where"][..., :2] * arm[..., None]).sum(-2)  # [n, 2]
     goal_xy = data["goal", "where"][..., :2]
     arm_to_goal = (arm_xy - goal_xy).norm(dim=-1).reshape(-1, horizon)
-    target = slots["what"].argmax(-1) == data["goal", "what"].argmax(-1)[..., None]  # goal object
+    # the goal object: the present slot nearest the goal's what (eq. 7's match)
+    what_dist = (slots["what"] - data["goal", "what"][..., None, :]).norm(dim=-1)
+    what_dist = what_dist.masked_fill(~slots["present"], float("inf"))
+    target = torch.nn.functional.one_hot(what_dist.argmin(-1), slots.shape[-1]).bool()
     target_xy = (slots["where"][..., :2] * target[..., None]).sum(-2)
     arm_to_object = (arm_xy - target_xy).norm(dim=-1).reshape(-1, horizon)
     blocks = []
