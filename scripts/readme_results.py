@@ -283,6 +283,11 @@ def cai_episode_cost_m05() -> list[str]:
     return cai_episode_cost("cai_rl_episode_cost_m05.json")
 
 
+def cai_episode_cost_first8() -> list[str]:
+    """The same projection for x0.25 model updates after the reference's x8 first call."""
+    return cai_episode_cost("cai_rl_episode_cost_first8.json")
+
+
 def sampler_speed() -> list[str]:
     data = _load("cai_sampler_speed.json")
     if data is None:
@@ -673,6 +678,7 @@ def render() -> str:
         cai_episode_cost,
         cai_episode_cost_cheap,
         cai_episode_cost_m05,
+        cai_episode_cost_first8,
         object_discovery,
         smorl,
         smorl_eval_traces,
