@@ -564,7 +564,8 @@ def smorl() -> list[str]:
             f"Target: visual SMORL on 2 objects clearly below passive: {visual['name']} "
             f"(the committed slot encoder; {state}) ends at "
             f"{visual['last_ratio_to_passive']:.2f} of passive, best "
-            f"{min(r for _, r in visual['ratio_to_passive_per_eval']):.2f}.",
+            f"{min(r for _, r in visual['ratio_to_passive_per_eval']):.2f}."
+            + _other_visual_runs(runs, visual),
             "",
         ]
     two = _longest_run(runs, policy="attention", n_objects=2, eval_n_objects=2)
@@ -653,6 +654,22 @@ def smorl_compile() -> list[str]:
         + ".",
         "",
     ]
+
+
+def _other_visual_runs(runs: list[dict], shown: dict) -> str:
+    """`` Other visual 2-object runs: name (env steps) last ratio (best ...); ...`` or ``""``."""
+    others = [
+        r
+        for r in runs
+        if r["representation"] == "slots" and r["n_objects"] == 2 and r["name"] != shown["name"]
+    ]
+    parts = [
+        f"{r['name']} ({r['env_steps']:,} env steps{', partial' if r['partial'] else ''}) "
+        f"{r['last_ratio_to_passive']:.2f} (best "
+        f"{min(x for _, x in r['ratio_to_passive_per_eval']):.2f})"
+        for r in others
+    ]
+    return f" Other visual 2-object runs: {'; '.join(parts)}." if parts else ""
 
 
 def _longest_run(runs: list[dict], **match) -> dict | None:
