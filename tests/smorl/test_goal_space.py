@@ -61,6 +61,16 @@ def test_per_object_density_samples_each_object_where_it_has_been():
     )
 
 
+def test_pooled_density_loads_a_state_dict_saved_before_the_groups():
+    density = GoalSpaceDensity(2).fit(torch.rand(50, 3, 2))
+    old = {k: v for k, v in density.state_dict().items() if not k.startswith("group_")}
+    clone = GoalSpaceDensity(2)
+    clone.load_state_dict(old)
+    assert torch.equal(clone.points, density.points)
+    with pytest.raises(RuntimeError, match="Missing key"):
+        GoalSpaceDensity(2, what_alpha=0.5).load_state_dict(old)
+
+
 def test_per_object_density_errors():
     with pytest.raises(ValueError, match="what_alpha must be a number > 0"):
         GoalSpaceDensity(2, what_alpha=0)

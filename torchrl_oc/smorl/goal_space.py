@@ -94,8 +94,12 @@ class GoalSpaceDensity(nn.Module):
         self.register_buffer("high", torch.zeros(dim))
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        groups = ("group_what", "group_start", "group_size", "group_bandwidth")
+        if self.what_alpha is None:  # a pooled density saved before the groups existed
+            for name in groups:
+                state_dict.setdefault(prefix + name, torch.zeros_like(getattr(self, name)[:0]))
         # the number of fitted points and of groups is data-dependent
-        for name in ("points", "group_what", "group_start", "group_size", "group_bandwidth"):
+        for name in ("points", *groups):
             saved = state_dict.get(prefix + name)
             if saved is not None:
                 setattr(self, name, torch.empty_like(saved))
