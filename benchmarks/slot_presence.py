@@ -30,55 +30,53 @@ import torch
 from tqdm.auto import tqdm
 
 from torchrl_oc.smorl import SLOT_PRESENCE, GoalSpaceDensity, make_slot_transform, make_smorl_env
+from torchrl_oc.transforms import slot_spread
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results" / "slot_presence.json"
 LABELS = ("puck", "robot", "background", "nothing")
 
 
-def slot_labels(masks: torch.Tensor, segmentation: torch.Tensor, n_objects: int) -> list[str]:
-    """The entity of each of the ``K`` slots of one frame: the majority id of its argmax pixels."""
+def slot_entities(masks: torch.Tensor, segmentation: torch.Tensor) -> list[int]:
+    """The entity id of each of the ``K`` slots of one frame: the majority id of its argmax
+    pixels, ``-1`` for a slot that is the largest nowhere."""
     if masks.shape[-2:] != segmentation.shape[-2:]:
         masks = torch.nn.functional.interpolate(masks[None], size=segmentation.shape[-2:])[0]
     hard = masks.argmax(0)
-    labels = []
-    for k in range(masks.shape[0]):
-        ids = segmentation[hard == k]
-        if ids.numel() == 0:
-            labels.append("nothing")
-            continue
-        entity = int(ids.mode().values)
-        labels.append(
-            "background" if entity == 0 else "robot" if entity == n_objects + 1 else "puck"
-        )
-    return labels
+    ids = [segmentation[hard == k] for k in range(masks.shape[0])]
+    return [int(i.mode().values) if i.numel() else -1 for i in ids]
 
 
-def frame_stats(slots, segmentation, n_objects, ranges, counts) -> None:
-    """Add one frame's slots to the per-label ``ranges`` and the per-frame ``counts``."""
+def label(entity: int, n_objects: int) -> str:
+    if entity < 0:
+        return "nothing"
+    return "background" if entity == 0 else "robot" if entity == n_objects + 1 else "puck"
+
+
+def frame_stats(slots, segmentation, n_objects, ranges, counts) -> list[str]:
+    """Add one frame's slots to the per-label ``ranges`` and the per-frame ``counts``; returns
+    the slots' labels."""
     masks = slots["mask"]
-    labels = slot_labels(masks, segmentation, n_objects)
-    largest = masks == masks.amax(0, keepdim=True)
-    hard_area = largest.float().mean((-2, -1))
+    entities = slot_entities(masks, segmentation)
+    labels = [label(e, n_objects) for e in entities]
+    hard_area = (masks == masks.amax(0, keepdim=True)).float().mean((-2, -1))
     soft_area = masks.mean((-2, -1))
-    spread = (slots["where"][:, 2] * slots["where"][:, 3]).clamp_min(0).sqrt()
+    spread = slot_spread(slots["where"])
     present = slots["present"]
     frame = dict.fromkeys(LABELS, 0)
-    for k, label in enumerate(labels):
+    for k, lab in enumerate(labels):
         if soft_area[k] >= 0.002 or present[k]:  # every slot that covers something
             for name, value in (("soft", soft_area), ("hard", hard_area), ("spread", spread)):
-                ranges[label][name].append(float(value[k]))
+                ranges[lab][name].append(float(value[k]))
         if present[k]:
-            frame[label] += 1
-    pucks_seen = {
-        int(segmentation[(masks.argmax(0) == k)].mode().values)
-        for k, label in enumerate(labels)
-        if label == "puck" and present[k]
-    }
+            frame[lab] += 1
+    pucks_seen = {e for e, lab, p in zip(entities, labels, present.tolist(), strict=True)
+                  if lab == "puck" and p}  # fmt: skip
     counts["present"].append(int(present.sum()))
-    for label in LABELS:
-        counts[label].append(frame[label])
+    for lab in LABELS:
+        counts[lab].append(frame[lab])
     counts["pucks_with_a_present_slot"].append(len(pucks_seen) / n_objects)
+    return labels
 
 
 def summarise(values: list[float]) -> dict:
@@ -93,10 +91,9 @@ def goal_density_check(object_slots, args) -> dict:
     robot = torch.tensor([[lab == "robot" for lab in labels] for _, labels in object_slots])
     present = slots["present"]
     where, what = slots["where"], slots["what"]
-    spread = lambda w: (w[..., 2] * w[..., 3]).clamp_min(0).sqrt()  # noqa: E731
     pucks = puck & present
-    puck_median = float(spread(where)[pucks].median())
-    robot_median = float(spread(where)[robot & present].median())
+    puck_median = float(slot_spread(where)[pucks].median())
+    robot_median = float(slot_spread(where)[robot & present].median())
     # arm-like: a spread nearer the arm's median than the pucks'
     cut = (puck_median + robot_median) / 2
     out = {"puck_spread_median": puck_median, "robot_spread_median": robot_median}
@@ -110,7 +107,7 @@ def goal_density_check(object_slots, args) -> dict:
         )
         out[name] = {
             "goals": goals.shape[0],
-            "share_arm_like": float((spread(goals) > cut).float().mean()),
+            "share_arm_like": float((slot_spread(goals) > cut).float().mean()),
         }
     return out
 
@@ -135,19 +132,17 @@ def measure(args, presence: str) -> dict:
             td = env.rollout(args.steps)
             goal = encoder.encode(td["goal_pixels"][0])
         for t in range(td.shape[0]):
-            frame_stats(td["next", "slots"][t], td["next", "segmentation"][t], args.n_objects,
-                        ranges, frames)  # fmt: skip
+            labels = frame_stats(td["next", "slots"][t], td["next", "segmentation"][t],
+                                 args.n_objects, ranges, frames)  # fmt: skip
+            object_slots.append((td["next", "slots"][t], labels))
         frame_stats(goal, td["goal_segmentation"][0], args.n_objects, defaultdict(
             lambda: defaultdict(list)), goals)  # fmt: skip
         # the training goal sampler's draw on the first frame: the share that are pucks
         first = td["slots"][0]
-        labels = slot_labels(first["mask"], td["segmentation"][0], args.n_objects)
+        labels = [label(e, args.n_objects) for e in slot_entities(first["mask"],
+                                                                  td["segmentation"][0])]  # fmt: skip
         present = [lab for lab, p in zip(labels, first["present"].tolist(), strict=True) if p]
         first_goal_share.append(sum(lab == "puck" for lab in present) / max(len(present), 1))
-        for t in range(td.shape[0]):
-            labels = slot_labels(td["next", "slots", "mask"][t], td["next", "segmentation"][t],
-                                 args.n_objects)  # fmt: skip
-            object_slots.append((td["next", "slots"][t], labels))
     env.close()
     mean = lambda v: sum(v) / len(v)  # noqa: E731
     return {

@@ -1,6 +1,11 @@
 """torchrl_oc.transforms."""
 
 from torchrl_oc.transforms.ground_truth_slots import GroundTruthSlots
-from torchrl_oc.transforms.slot_encoder import SlotEncoderTransform, slot_what, slot_where
+from torchrl_oc.transforms.slot_encoder import (
+    SlotEncoderTransform,
+    slot_spread,
+    slot_what,
+    slot_where,
+)
 
-__all__ = ["GroundTruthSlots", "SlotEncoderTransform", "slot_what", "slot_where"]
+__all__ = ["GroundTruthSlots", "SlotEncoderTransform", "slot_spread", "slot_what", "slot_where"]

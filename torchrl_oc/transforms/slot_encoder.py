@@ -41,7 +41,7 @@ from torchrl.envs.transforms import Transform
 
 from torchrl_oc.modules.slot_checkpoint import load_slot_model
 
-__all__ = ["SlotEncoderTransform", "slot_what", "slot_where"]
+__all__ = ["SlotEncoderTransform", "slot_spread", "slot_what", "slot_where"]
 
 
 def _cell_centres(n: int, *, device, dtype) -> torch.Tensor:
@@ -86,6 +86,20 @@ def slot_where(masks: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
     vy = (my * (ys - cy.unsqueeze(-1)).square()).sum(-1) / mass
     where = torch.stack((cx, cy, vx.clamp_min(0).sqrt(), vy.clamp_min(0).sqrt()), dim=-1)
     return where.clamp(-1.0, 1.0)
+
+
+def slot_spread(where: torch.Tensor) -> torch.Tensor:
+    """One spread per slot: the geometric mean ``sqrt(sx * sy)`` of :func:`slot_where`'s spreads.
+
+    A uniform mask over the image has 0.577 (``background_spread`` of
+    :class:`SlotEncoderTransform` thresholds it).
+
+    Examples:
+        >>> import torch
+        >>> slot_spread(torch.tensor([[0.1, 0.2, 0.09, 0.04]]))
+        tensor([0.0600])
+    """
+    return (where[..., 2] * where[..., 3]).clamp_min(0).sqrt()
 
 
 def slot_what(
@@ -577,8 +591,7 @@ class SlotEncoderTransform(Transform):
             area = masks.mean((-2, -1))
         present = area >= self.present_threshold
         if self.background_spread is not None:
-            spread = (where[..., 2] * where[..., 3]).clamp_min(0).sqrt()
-            present = present & (spread <= self.background_spread)
+            present = present & (slot_spread(where) <= self.background_spread)
         return present
 
     # -- tensordict plumbing --------------------------------------------------------------
