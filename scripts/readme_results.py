@@ -21,26 +21,49 @@ README = ROOT / "README.md"
 START, END = "<!-- results:start -->", "<!-- results:end -->"
 
 
-#: Run roots (the ``--logdir`` folder under ``~/torchrl_oc_runs``) whose runs ran on the later,
-#: faster host of 2026-12-20; their wall-clock figures compare only with each other.
-LATER_HOST_ROOTS = ("cai_rl_v5", "cai_rl_v6", "smorl_v7", "smorl_v8")
+#: The later hosts: a mark, the date ``benchmarks/object_discovery.py`` timed the slot-model
+#: training step on that host (``written`` in ``object_discovery.json`` or in its
+#: ``latency_history``), and the run roots (the ``--logdir`` folder under ``~/torchrl_oc_runs``)
+#: that ran there. Wall-clock figures of runs compare only within one host.
+LATER_HOSTS = (
+    ("†", "2026-12-20", ("cai_rl_v5", "cai_rl_v6", "smorl_v7", "smorl_v8")),
+    ("‡", "2026-12-21", ("cai_rl_v7", "smorl_v9")),
+)
 
 
-def _later_host(command: str) -> bool:
-    return any(f"/torchrl_oc_runs/{root}/" in command for root in LATER_HOST_ROOTS)
+def _host_mark(command: str) -> str:
+    """`` †`` (etc.) for a run on one of :data:`LATER_HOSTS`, else ``""``."""
+    for mark, _, roots in LATER_HOSTS:
+        if any(f"/torchrl_oc_runs/{root}/" in command for root in roots):
+            return f" {mark}"
+    return ""
 
 
-def _host_note() -> str:
-    """The later host's speed against the earlier one, from the same slot-training code."""
-    pixel = (_load("object_discovery.json") or {}).get("results", {}).get("pixel_model", {})
-    here, before = pixel.get("train_images_per_s_measured"), pixel.get("train_images_per_s_run")
-    if not (here and before):
+def _host_note(marks=None) -> str:
+    """Each later host's speed against the first one, from the same slot-training code.
+
+    ``marks``: the marks to explain (default: all of :data:`LATER_HOSTS` that were timed).
+    """
+    data = _load("object_discovery.json") or {}
+    pixel = data.get("results", {}).get("pixel_model", {})
+    timed = {
+        e.get("written"): e.get("train_images_per_s_measured")
+        for e in data.get("latency_history", [])
+    }
+    timed[data.get("written")] = pixel.get("train_images_per_s_measured")
+    first = pixel.get("train_images_per_s_run")  # the training run, on the first host
+    notes = []
+    for mark, date, _ in LATER_HOSTS:
+        here = timed.get(date)
+        if (marks is None or mark in marks) and here and first:
+            notes.append(
+                f" Rows marked {mark} ran on a later host ({date}), on which the same slot-model "
+                f"training step ran {here / first:.1f}x as fast ({here:.0f} against {first:.0f} "
+                "images/s, `object_discovery.json`)."
+            )
+    if not notes:
         return ""
-    return (
-        f" Rows marked † ran on a later host, on which the same slot-model training step ran "
-        f"{here / before:.1f}x as fast ({here:.0f} against {before:.0f} images/s, "
-        "`object_discovery.json`): compare their wall-clock only with each other."
-    )
+    return "".join(notes) + " Compare wall-clock figures only within one host."
 
 
 def _latency_history(data: dict) -> str:
@@ -192,7 +215,7 @@ def cai_rl() -> list[str]:
             f"{_fmt(run['last_success_rate'])} | {_fmt(run['best_success_rate'])} | "
             f"{_fmt(run['episodes_to_0.6'], '.0f')} | {_fmt(run['episodes_to_0.9'], '.0f')} | "
             f"{_fmt(run['last_object_moved'])} / {_fmt(run['last_object_lifted'])} | "
-            f"{_fmt(run['s_per_episode'])}{' †' if _later_host(run['command']) else ''} |"
+            f"{_fmt(run['s_per_episode'])}{_host_mark(run['command'])} |"
         )
     lines += [
         "",
@@ -520,7 +543,7 @@ def smorl() -> list[str]:
             f"{_fmt(run['last_ratio_to_passive'])} | {per_eval} | "
             f"{_fmt(run['last_success_rate'])} | {run['env_steps_per_s']:.1f} | "
             f"{run['updates_per_s']:.1f}{' (compiled)' if run.get('compiled') else ''}"
-            f"{' †' if _later_host(run['command']) else ''} |"
+            f"{_host_mark(run['command'])} |"
         )
     runs = data["runs"]
     gt3 = _longest_run(runs, policy="attention", n_objects=3, eval_n_objects=3)
@@ -550,8 +573,8 @@ def smorl() -> list[str]:
         f"{verdict}; the paper trains 3-4 x 10^5 env steps.",
         "",
     ]
-    host = _host_note()
-    if any(_later_host(run["command"]) for run in runs) and host:
+    host = _host_note({_host_mark(run["command"]).strip() for run in runs})
+    if host:
         lines += [host.strip(), ""]
     visual = _longest_run(runs, representation="slots", policy="attention", n_objects=2)
     if visual is not None:
