@@ -32,8 +32,18 @@ FILES = ("progress.csv", "progress.png", "config.json", "command.txt", "summary.
 
 
 def first_reaching(rows: list[dict], level: float) -> float | None:
+    """The first evaluation's episodes with success at or above ``level``.
+
+    ``progress.csv`` holds float32 rates, so 45 of 50 reads 0.8999999761581421: the comparison
+    allows for that rounding (it missed such rows before).
+
+    >>> first_reaching([{"episodes": 100, "success_rate": 0.8999999761581421}], 0.9)
+    100
+    >>> first_reaching([{"episodes": 100, "success_rate": 0.88}], 0.9) is None
+    True
+    """
     for row in rows:
-        if row["success_rate"] >= level:
+        if row["success_rate"] >= level - 1e-6:
             return row["episodes"]
     return None
 

@@ -139,3 +139,16 @@ def test_target_update_timing(target_update, tmp_path):
     # one soft update with the final online weights, or three along the way
     once = cfg.polyak * target_before + (1 - cfg.polyak) * online_after
     assert torch.allclose(target_after, once) == (target_update == "episode")
+
+
+def test_results_collector_counts_a_float32_rate_as_reaching_its_level():
+    """45 of 50 successes is stored as 0.8999999761581421: it reaches 0.9 (it was missed)."""
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "cai_rl_results.py"
+    spec = importlib.util.spec_from_file_location("cai_rl_results", path)
+    results = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(results)
+    rate = float(torch.tensor(45 / 50, dtype=torch.float32))
+    assert rate < 0.9
+    rows = [{"episodes": 100, "success_rate": 0.88}, {"episodes": 200, "success_rate": rate}]
+    assert results.first_reaching(rows, 0.9) == 200
+    assert results.first_reaching(rows, 0.95) is None
