@@ -593,6 +593,7 @@ def smorl() -> list[str]:
         ]
     two = _longest_run(runs, policy="attention", n_objects=2, eval_n_objects=2)
     one = _longest_run(runs, policy="attention", n_objects=1, eval_n_objects=1)
+    lines += _visual_one_object(runs, one)
     ood = None if two is None else _load(f"smorl/{two['name']}/seed{two['seed']}/ood.json")
     if ood is not None and "1" in ood["results"]:
         on_one = ood["results"]["1"]
@@ -615,6 +616,28 @@ def smorl() -> list[str]:
             "",
         ]
     return lines
+
+
+def _visual_one_object(runs: list[dict], gt_one: dict | None) -> list[str]:
+    """Visual SMORL on 1 object beside the ground-truth 1-object run at the same env steps."""
+    visual = _longest_run(runs, representation="slots", policy="attention", n_objects=1)
+    if visual is None:
+        return []
+    state = f"{visual['env_steps']:,} env steps" + ", partial" * bool(visual["partial"])
+    ratios = visual["ratio_to_passive_per_eval"]
+    line = (
+        f"Visual SMORL on 1 object: {visual['name']} (the committed slot encoder; {state}) ends "
+        f"at {visual['last_ratio_to_passive']:.2f} of passive, best {min(r for _, r in ratios):.2f}"
+        f" (per evaluation: {', '.join(f'{r:.2f}' for _, r in ratios)})"
+    )
+    if gt_one is not None:
+        gt = dict(gt_one["ratio_to_passive_per_eval"])
+        same = [f"{gt[steps]:.2f}" for steps, _ in ratios if steps in gt]
+        if same:
+            line += (
+                f"; the ground-truth run {gt_one['name']} at the same env steps: {', '.join(same)}"
+            )
+    return [line + ".", ""]
 
 
 def smorl_eval_traces() -> list[str]:
