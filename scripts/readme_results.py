@@ -630,6 +630,14 @@ def _visual_one_object(runs: list[dict], gt_one: dict | None) -> list[str]:
         f"at {visual['last_ratio_to_passive']:.2f} of passive, best {min(r for _, r in ratios):.2f}"
         f" (per evaluation: {', '.join(f'{r:.2f}' for _, r in ratios)})"
     )
+    larger = _load(f"smorl/{visual['name']}/seed{visual['seed']}/ood.json")
+    if larger is not None and "1" in larger["results"]:
+        ev = larger["results"]["1"]
+        line += (
+            f"; {ev['eval_episodes']} evaluation episodes of the checkpoint at "
+            f"{larger['checkpoint_env_steps']:,} env steps: {ev['ratio_to_passive']:.2f} of "
+            f"passive (success {ev['success_rate']:.2f})"
+        )
     if gt_one is not None:
         gt = dict(gt_one["ratio_to_passive_per_eval"])
         same = [f"{gt[steps]:.2f}" for steps, _ in ratios if steps in gt]
