@@ -96,6 +96,7 @@ GOAL_DENSITIES = ("pooled", "per_object")
 WORKSPACES = {
     "table": {"hand_range": None, "rim_range": None},
     "reachable": {"hand_range": (0.25, 0.35), "rim_range": (0.20, 0.30)},
+    "inset": {"hand_range": None, "rim_range": (0.20, 0.30)},
 }
 COLUMNS = (
     "env_steps",
@@ -203,7 +204,9 @@ class Config:
     """table: the env's default geometry (the pucks' rims at the table edges, the gripper's box
     5 cm inside them, so a puck at a rim cannot be pushed back); reachable: rims 5 cm inside
     the edges and the gripper's box 5 cm outside the rims, so the gripper can get behind any
-    puck, as in the SMORL release's env, which keeps its pucks inside the hand's box"""
+    puck, as in the SMORL release's env, which keeps its pucks inside the hand's box; inset: the
+    rims 5 cm inside the edges and the default gripper's box, whose edges then lie on the rims,
+    so the gripper still gets behind a puck at a rim but has no room beyond the pucks"""
     action_scale: float = 0.1
     """metres of gripper motion per unit action (MultiObjectRearrange's own default is Fetch's
     0.05; the SMORL release's Sawyer moves 0.1; at 0.05 random actions move a puck in half as

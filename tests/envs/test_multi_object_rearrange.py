@@ -227,7 +227,7 @@ class TestResetAndSeeding:
 
     @pytest.mark.parametrize(
         "hand_range, rim_range, freed",
-        [(None, None, False), ((0.25, 0.35), (0.2, 0.3), True)],
+        [(None, None, False), ((0.25, 0.35), (0.2, 0.3), True), (None, (0.2, 0.3), True)],
     )
     def test_puck_at_a_rim_reachable_from_behind(self, hand_range, rim_range, freed):
         """With rims inside the gripper's box the gripper gets behind a puck at a rim."""
