@@ -61,6 +61,7 @@ def summarize(run_dir: Path) -> dict:
         "cai_multiplier": float(config.get("cai_multiplier", -1)),
         "cai_multiplier_initial": float(config.get("cai_multiplier_initial", 8.0)),
         "cai_bf16": config.get("cai_bf16", "True") == "True",
+        "cai_score_bf16": config.get("cai_score_bf16", "False") == "True",
         # runs from before these options existed used the shared head and per-episode targets
         "cai_variance_head": config.get("cai_variance_head", "shared"),
         "target_update": config.get("target_update", "episode"),

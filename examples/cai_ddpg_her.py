@@ -143,6 +143,10 @@ class Config:
     """episodes between CAI model trainings (steps scale with it)"""
     cai_bf16: bool = True
     """train and score the CAI model under bf16 autocast"""
+    cai_score_bf16: bool = False
+    """score under bf16 autocast even when training in fp32 (--no-cai-bf16). With the spectral
+    head, fp32 training is faster than bf16, while bf16 scoring rescored the buffer 3x faster in
+    the RL runs with the same detection (AUC 0.985 either way, cai_variance_head.json)"""
     cai_variance_head: str = "spectral"
     """CAI model variance head: spectral (the authors' release) or shared"""
     max_episode_steps: int = 50
@@ -254,8 +258,13 @@ class Agent:
                 obs_dim, act_dim, goal_dim, variance_head=cfg.cai_variance_head
             )
             bf16 = torch.bfloat16 if cfg.cai_bf16 else None
+            score_dtype = torch.bfloat16 if cfg.cai_bf16 or cfg.cai_score_bf16 else None
             scorer = CAIScorer(
-                model, act_spec, num_samples=cfg.cai_samples, autocast_dtype=bf16, seed=cfg.seed
+                model,
+                act_spec,
+                num_samples=cfg.cai_samples,
+                autocast_dtype=score_dtype,
+                seed=cfg.seed,
             )
             active = v in ("act", "all")
             multiplier = cfg.cai_multiplier if cfg.cai_multiplier >= 0 else (4 if active else 2)
@@ -281,7 +290,7 @@ class Agent:
                     act_spec,
                     num_samples=cfg.cai_samples,
                     write_candidates=True,
-                    autocast_dtype=bf16,
+                    autocast_dtype=score_dtype,
                     seed=cfg.seed + 1 if seeded else None,
                 )
         eps = cfg.random_eps if cfg.random_eps >= 0 else (0.2 if v == "bonus" else 0.3)

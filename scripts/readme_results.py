@@ -200,6 +200,8 @@ def cai_rl() -> list[str]:
         cai = "-"
         if run["variant"] not in ("her", "per"):
             precision = "bf16" if run.get("cai_bf16", True) else "fp32"
+            if precision == "fp32" and run.get("cai_score_bf16", False):
+                precision = "fp32 (bf16 scoring)"
             steps = "paper" if mult < 0 else f"{mult:g}"
             initial = run.get("cai_multiplier_initial", 8.0)
             if mult >= 0:  # the first call's multiplier (the reference's: x8)

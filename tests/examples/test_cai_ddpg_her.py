@@ -141,6 +141,25 @@ def test_target_update_timing(target_update, tmp_path):
     assert torch.allclose(target_after, once) == (target_update == "episode")
 
 
+@pytest.mark.parametrize(
+    "flags, train, score",
+    [
+        ([], torch.bfloat16, torch.bfloat16),
+        (["--no-cai-bf16"], None, None),
+        (["--no-cai-bf16", "--cai-score-bf16"], None, torch.bfloat16),
+    ],
+)
+def test_training_and_scoring_precision(flags, train, score, tmp_path):
+    """--cai-score-bf16 scores (buffer and exploration candidates) in bf16, trains in fp32."""
+    cfg = example.parse_config([*SMALL, "--variant", "all", *flags, "--logdir", str(tmp_path)])
+    env = example.make_env(cfg.env)
+    agent = example.Agent(cfg, env)
+    env.close()
+    assert agent.cai.autocast_dtype == train
+    assert agent.cai.scorer.autocast_dtype == score
+    assert agent.policy.scorer.autocast_dtype == score
+
+
 def test_results_collector_counts_a_float32_rate_as_reaching_its_level():
     """45 of 50 successes is stored as 0.8999999761581421: it reaches 0.9 (it was missed)."""
     path = Path(__file__).resolve().parents[2] / "benchmarks" / "cai_rl_results.py"
