@@ -16,7 +16,7 @@ finished run, ``ood.json`` of ``benchmarks/smorl_eval_ood.py``, ``eval_trace.jso
 ``benchmarks/smorl_training_subgoals.py`` where present) to ``benchmarks/results/smorl/<representation>_<policy>_<n>obj/seed<k>/`` (the
 folder name comes from the run's ``config.json``; ``_h<H>`` is added for a ``--horizon`` other
 than the mode's default, ``_concat`` for the no-attention ablation (``--aggregation concat``), ``_handrandom`` for
-``--hand-start random``, ``_reachable`` for ``--workspace reachable``, ``_objects`` for visual
+``--hand-start random``, ``_<workspace>`` for ``--workspace reachable`` or ``inset``, ``_objects`` for visual
 runs with ``--slot-presence objects`` (the visual runs before the option counted every slot as
 present: ``area``), ``_perobject`` for ``--goal-density per_object``, ``_chain`` (``_chain<k>``) for
 ``--chain-subgoals 0`` (``k``),

@@ -557,17 +557,19 @@ def smorl() -> list[str]:
         f"({gt3['name']}: {gt3['last_ratio_to_passive']:.2f}; flat SAC "
         f"{_fmt(None if flat3 is None else flat3['last_ratio_to_passive'])})"
     )
-    reach3 = _longest_run(
-        runs, policy="attention", n_objects=3, eval_n_objects=3, workspace="reachable"
-    )
-    if reach3 is not None:
-        state = f", {reach3['env_steps']:,} of {reach3['target_env_steps']:,} env steps" * bool(
-            reach3["partial"]
+    for workspace in ("reachable", "inset"):
+        other = _longest_run(
+            runs, policy="attention", n_objects=3, eval_n_objects=3, workspace=workspace
+        )
+        if other is None:
+            continue
+        state = f", {other['env_steps']:,} of {other['target_env_steps']:,} env steps" * bool(
+            other["partial"]
         )
         verdict += (
-            f"; in the reachable workspace (`--workspace reachable`) "
-            f"{'met' if reach3['last_ratio_to_passive'] <= 0.5 else 'not met'} "
-            f"({reach3['name']}: {reach3['last_ratio_to_passive']:.2f}{state})"
+            f"; in the {workspace} workspace (`--workspace {workspace}`) "
+            f"{'met' if other['last_ratio_to_passive'] <= 0.5 else 'not met'} "
+            f"({other['name']}: {other['last_ratio_to_passive']:.2f}{state})"
         )
     lines += [
         "",
