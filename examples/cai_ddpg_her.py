@@ -145,8 +145,9 @@ class Config:
     """train and score the CAI model under bf16 autocast"""
     cai_score_bf16: bool = False
     """score under bf16 autocast even when training in fp32 (--no-cai-bf16). With the spectral
-    head, fp32 training is faster than bf16, while bf16 scoring rescored the buffer 3x faster in
-    the RL runs with the same detection (AUC 0.985 either way, cai_variance_head.json)"""
+    head, fp32 training is faster than bf16, while bf16 scoring rescored the buffer 1.7x as fast
+    in a CAI-all run (4,380 against 2,588 states/s, seeds 4 and 2 on one host) with the same
+    detection (AUC 0.985 either way, cai_variance_head.json)"""
     cai_variance_head: str = "spectral"
     """CAI model variance head: spectral (the authors' release) or shared"""
     max_episode_steps: int = 50
