@@ -313,6 +313,36 @@ def cai_episode_cost_first8() -> list[str]:
     return cai_episode_cost("cai_rl_episode_cost_first8.json")
 
 
+def cai_episode_cost_score_bf16() -> list[str]:
+    """The x8-first projection again on one host, with fp32 and then bf16 scoring."""
+    names = ("cai_rl_episode_cost_first8_rerun.json", "cai_rl_episode_cost_first8_score_bf16.json")
+    found = [_load(name) for name in names]
+    if any(data is None for data in found):
+        return []
+    lines = []
+    for name in names:
+        lines += cai_episode_cost(name)
+    (fp32, bf16) = (data["summary_projected_s_per_episode"]["current"] for data in found)
+    marks = {
+        mark for mark, date, _ in LATER_HOSTS for data in found if data["date"].startswith(date)
+    }
+    where = f" on the {'/'.join(sorted(marks))} host" if marks else ""
+    lines += [
+        f"The two runs above ran one after the other{where}: bf16 scoring "
+        f"(`--cai-score-bf16`, the model still trained in fp32) takes CAI-all's projected "
+        f"rescoring from {fp32['all']['phases']['rescore']:.2f} to "
+        f"{bf16['all']['phases']['rescore']:.2f} s per episode and its episode from "
+        f"{fp32['all']['total']:.2f} to {bf16['all']['total']:.2f} s (HER "
+        f"{fp32['her']['total']:.2f} and {bf16['her']['total']:.2f} s: "
+        f"{fp32['all_over_her']:.2f}x and {bf16['all_over_her']:.2f}x). The option does not "
+        f"touch CAI-all's DDPG updates, which took {fp32['all']['phases']['ddpg_update']:.2f} and "
+        f"{bf16['all']['phases']['ddpg_update']:.2f} s: the load of the other job beside them "
+        "moved that much between the runs, so only the rescoring phase compares.",
+        "",
+    ]
+    return lines
+
+
 def sampler_speed() -> list[str]:
     data = _load("cai_sampler_speed.json")
     if data is None:
@@ -754,6 +784,7 @@ def render() -> str:
         cai_episode_cost_cheap,
         cai_episode_cost_m05,
         cai_episode_cost_first8,
+        cai_episode_cost_score_bf16,
         object_discovery,
         smorl,
         smorl_eval_traces,
