@@ -103,6 +103,9 @@ def test_workspace_reaches_every_env():
     np.testing.assert_allclose(sim.rim_range, (0.20, 0.30))
     np.testing.assert_allclose(sim.hand_high[:2] - sim.hand_low[:2], (0.50, 0.70))
     env.close()
+    default = example.make_flat_env(example.parse_config([]), 2, 10)
+    np.testing.assert_allclose(default.base_env.sim.rim_range, (0.25, 0.35))
+    default.close()
 
 
 def test_inset_workspace_keeps_the_default_gripper_box():
@@ -112,9 +115,6 @@ def test_inset_workspace_keeps_the_default_gripper_box():
     np.testing.assert_allclose(sim.rim_range, (0.20, 0.30))
     np.testing.assert_allclose(sim.hand_high[:2] - sim.hand_low[:2], (0.40, 0.60))
     env.close()
-    default = example.make_flat_env(example.parse_config([]), 2, 10)
-    np.testing.assert_allclose(default.base_env.sim.rim_range, (0.25, 0.35))
-    default.close()
 
 
 def _final_state(logdir: Path):
