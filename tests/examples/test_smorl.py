@@ -96,25 +96,18 @@ def test_chain_subgoals_default_is_one_composition():
     assert example.chain_subgoals(example.parse_config(["--chain-subgoals", "2"])) == 2
 
 
-def test_workspace_reaches_every_env():
-    cfg = example.parse_config(["--workspace", "reachable", "--policy", "flat"])
+@pytest.mark.parametrize("workspace, box", [("reachable", (0.50, 0.70)), ("inset", (0.40, 0.60))])
+def test_workspace_reaches_every_env(workspace, box):
+    """Both non-default workspaces inset the rims; only reachable widens the gripper's box."""
+    cfg = example.parse_config(["--workspace", workspace, "--policy", "flat"])
     env = example.make_flat_env(cfg, 2, 10)
     sim = env.base_env.sim
     np.testing.assert_allclose(sim.rim_range, (0.20, 0.30))
-    np.testing.assert_allclose(sim.hand_high[:2] - sim.hand_low[:2], (0.50, 0.70))
+    np.testing.assert_allclose(sim.hand_high[:2] - sim.hand_low[:2], box)
     env.close()
     default = example.make_flat_env(example.parse_config([]), 2, 10)
     np.testing.assert_allclose(default.base_env.sim.rim_range, (0.25, 0.35))
     default.close()
-
-
-def test_inset_workspace_keeps_the_default_gripper_box():
-    cfg = example.parse_config(["--workspace", "inset", "--policy", "flat"])
-    env = example.make_flat_env(cfg, 2, 10)
-    sim = env.base_env.sim
-    np.testing.assert_allclose(sim.rim_range, (0.20, 0.30))
-    np.testing.assert_allclose(sim.hand_high[:2] - sim.hand_low[:2], (0.40, 0.60))
-    env.close()
 
 
 def _final_state(logdir: Path):
