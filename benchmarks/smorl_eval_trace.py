@@ -20,7 +20,9 @@ deterministic policy can rest in a state it does not leave), written to
   that leave it where it was (moved < 5 mm: stalled), that end with the gripper at its box's
   edge (within 5 mm of the env's ``hand_range`` box), the other pucks' mean change of distance,
   and the share of attempts that push an already solved other puck out of its threshold; also
-  per attempt order (first, second, ...);
+  per attempt order (first, second, ...) and per goal puck;
+- the 2 cm square where most attempts leave the gripper, and their share (a collapsed policy
+  parks it at one point whatever the sub-goal);
 - per puck and episode: the share solved at some point of the episode and at its end, and the
   share that end against the rims (within 1 cm of the env's ``rim_range``; with the default
   workspace the gripper, which stops 5 cm inside them, can no longer get behind such a puck);
@@ -70,6 +72,7 @@ def attempt_stats(trace, states, threshold: float, sim) -> list[dict]:
         rows.append(
             {
                 "order": len(rows),
+                "goal": int(goal),
                 "steps": steps,
                 "goal_before": before[goal].item(),
                 "goal_after": after[goal].item(),
@@ -78,6 +81,7 @@ def attempt_stats(trace, states, threshold: float, sim) -> list[dict]:
                 "arm_at_edge": bool(at_edge.any()),
                 "others_change": (after - before)[others].mean().item() if others.any() else 0.0,
                 "knocked_off": bool(knocked.any()),
+                "arm_end": [round(v, 4) for v in arm.tolist()],
             }
         )
     return rows
@@ -106,6 +110,26 @@ def summarize(rows: list[dict]) -> dict:
         "arm_at_edge": mean(float(r["arm_at_edge"]) for r in rows),
         "others_change": mean(r["others_change"] for r in rows),
         "knocked_off": mean(float(r["knocked_off"]) for r in rows),
+    }
+
+
+def common_arm_end(rows: list[dict], cell: float = 0.02) -> dict | None:
+    """The ``cell``-metre square where most attempts leave the gripper, and their share.
+
+    A policy that has collapsed parks the gripper at one point whatever the sub-goal; one that
+    pursues its pucks ends its attempts all over the table.
+    """
+    if not rows:
+        return None
+    cells: dict[tuple[int, int], list[list[float]]] = {}
+    for r in rows:
+        x, y = r["arm_end"]
+        cells.setdefault((round(x / cell), round(y / cell)), []).append(r["arm_end"])
+    ends = max(cells.values(), key=len)
+    return {
+        "cell_m": cell,
+        "xy": [round(mean(e[i] for e in ends), 3) for i in range(2)],
+        "share": len(ends) / len(rows),
     }
 
 
@@ -161,6 +185,10 @@ def main() -> None:
         "pucks_at_rim_at_end": mean(rim),
         "attempts": summarize(rows),
         "attempts_by_order": {str(k): summarize(v) for k, v in sorted(by_order.items())},
+        "attempts_by_goal": {
+            str(k): summarize([r for r in rows if r["goal"] == k]) for k in range(cfg.n_objects)
+        },
+        "most_common_arm_end": common_arm_end(rows),
     }
     print(json.dumps(out, indent=1))
     name = "eval_trace_stochastic.json" if args.stochastic else "eval_trace.json"
