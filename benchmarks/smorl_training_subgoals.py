@@ -13,7 +13,11 @@ mean start / final distance and the share solved (final distance < the run's sol
 threshold), for arm and puck goals; for puck goals also the arm's own distance to the goal
 position and to the puck after the first and the last step (the arm to the goal near 0: the
 policy reaches for the goal spot instead of pushing the puck there; the arm to the puck near 0:
-it goes to the puck). (Episodes overwritten by a full buffer are not counted.)
+it goes to the puck), and the 2 cm square where most puck-goal episodes leave the arm, with
+their share (a policy that parks the arm at one point whatever the goal has collapsed). A
+buffer that has wrapped around holds the last ``--buffer-size`` transitions; they are put back
+in collection order from its writer's cursor, and the episode numbers count from the first
+episode kept.
 
 Ground-truth slots tell the arm by its one-hot ``what`` (id 0). Learned slots
 (``--representation slots``) have a colour as ``what``: the arm's slots are those within the
@@ -47,6 +51,29 @@ def arm_test(config: dict):
     return lambda what: (what.float() - robot).norm(dim=-1) < alpha
 
 
+def common_point(xy: torch.Tensor, cell: float = 0.02) -> dict | None:
+    """The ``cell``-sized square holding most of the points ``xy [n, 2]``: its mean and share.
+
+    A collapsed policy leaves the gripper at one point whatever its goal; one that pursues its
+    goals ends all over the table.
+
+    Examples:
+        >>> common_point(torch.tensor([[1.0, 0.5], [1.001, 0.5], [1.3, 0.8]]))
+        {'cell': 0.02, 'xy': [1.0005, 0.5], 'share': 0.6667}
+    """
+    if xy.shape[0] == 0:
+        return None
+    cells, which, counts = torch.unique(
+        torch.round(xy / cell).long(), dim=0, return_inverse=True, return_counts=True
+    )
+    mode = which == counts.argmax()
+    return {
+        "cell": cell,
+        "xy": [round(v, 4) for v in xy[mode].mean(0).tolist()],
+        "share": round(float(mode.float().mean()), 4),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run_dir", type=Path)
@@ -59,10 +86,19 @@ def main() -> None:
     threshold = float(config["solved_threshold"])
     state = torch.load(args.run_dir / "checkpoint" / "state.pt", weights_only=False)
     steps = int(state["run"]["env_steps"])
-    storage = TensorDict.load_memmap(args.run_dir / "checkpoint" / "replay_buffer" / "storage")
-    n = min(steps, storage.shape[0]) // horizon * horizon
-    if steps > storage.shape[0]:
-        sys.exit("The buffer has wrapped around: episode order is lost.")
+    buffer_dir = args.run_dir / "checkpoint" / "replay_buffer"
+    storage = TensorDict.load_memmap(buffer_dir / "storage")
+    size = storage.shape[0]
+    first_episode = 0
+    if steps > size:
+        # a full circular buffer: its writer's cursor is the oldest transition kept
+        writer = buffer_dir / "writer" / "metadata.json"
+        cursor = json.loads(writer.read_text())["cursor"] if writer.exists() else None
+        if cursor is None or size % horizon or cursor % horizon or cursor != steps % size:
+            sys.exit("The buffer has wrapped around and its writer's cursor is not on record.")
+        storage = torch.cat([storage[cursor:], storage[:cursor]])
+        first_episode = (steps - size) // horizon
+    n = min(steps, size) // horizon * horizon
     data = storage[:n]
     reward = data["next", "reward"].reshape(-1, horizon)
     start, final = -reward[:, 0], -reward[:, -1]
@@ -82,10 +118,13 @@ def main() -> None:
     target = torch.nn.functional.one_hot(what_dist.argmin(-1), slots.shape[-1]).bool()
     target_xy = (slots["where"][..., :2] * target[..., None]).sum(-2)
     arm_to_object = (arm_xy - target_xy).norm(dim=-1).reshape(-1, horizon)
+    arm_end = arm_xy.reshape(-1, horizon, 2)[:, -1]
     blocks = []
     for lo in range(0, reward.shape[0], args.block):
         sl = slice(lo, lo + args.block)
-        row = {"episodes": [lo, min(lo + args.block, reward.shape[0])]}
+        row = {
+            "episodes": [first_episode + lo, first_episode + min(lo + args.block, reward.shape[0])]
+        }
         for name, mask in (("arm", is_arm[sl]), ("puck", ~is_arm[sl])):
             s, f = start[sl][mask], final[sl][mask]
             row[name] = {
@@ -99,6 +138,7 @@ def main() -> None:
                 row[name]["arm_to_goal_final"] = round(float(arm_to_goal[sl][mask, -1].mean()), 4)
                 row[name]["arm_to_puck_first"] = round(float(arm_to_object[sl][mask, 0].mean()), 4)
                 row[name]["arm_to_puck_final"] = round(float(arm_to_object[sl][mask, -1].mean()), 4)
+                row[name]["most_common_arm_end"] = common_point(arm_end[sl][mask])
         blocks.append(row)
         print(json.dumps(row), flush=True)
     out = {
