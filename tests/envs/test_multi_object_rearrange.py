@@ -18,6 +18,7 @@ from torchrl_oc.envs._rearrange_scene import (
     HAND_START_XY,
     PUCK_RADIUS,
     PUSH_STARTS,
+    RIM_TOLERANCE,
     TABLE_CENTER,
     TOP_VIEW_CENTER,
     TOP_VIEW_EXTENT,
@@ -250,6 +251,41 @@ class TestResetAndSeeding:
             assert pushed_back > 0.05, pushed_back
         else:  # the gripper stops 5 cm inside the table edge, in front of the puck
             assert pushed_back < 0.03, pushed_back
+        env.close()
+
+    @pytest.mark.parametrize(
+        "hand_range, rim_range", [(None, None), ((0.25, 0.35), (0.2, 0.3)), (None, (0.2, 0.3))]
+    )
+    def test_gripper_cannot_push_a_puck_through_a_rim(self, hand_range, rim_range):
+        """Pushed straight into the +x rim, the puck stops at it; without the fix it went through."""
+        env = MultiObjectRearrangeEnv(
+            1, hand_range=hand_range, rim_range=rim_range, action_scale=0.1, max_episode_steps=100
+        )
+        env.set_seed(0)
+        td = env.reset()
+        rim_x = TABLE_CENTER[0] + env.rim_range[0]
+        push = td.set("action", torch.tensor([1.0, 0.0]))
+
+        def deepest_centre_beyond_the_rim_face() -> float:
+            env.sim.reset(
+                np.array([[rim_x - PUCK_RADIUS - 0.02, TABLE_CENTER[1]]]),
+                hand_xy=np.array([rim_x - 0.15, TABLE_CENTER[1]]),
+            )
+            deepest = -np.inf
+            for _ in range(8):
+                env.step(push)
+                deepest = max(deepest, env.sim.object_xy()[0, 0] - rim_x)
+            return deepest
+
+        corrections = env.sim.rim_corrections
+        assert deepest_centre_beyond_the_rim_face() <= -PUCK_RADIUS + RIM_TOLERANCE + 1e-6
+        assert env.sim.rim_corrections > corrections  # the gripper did squeeze it
+        env.sim.keep_pucks_inside_rims = False
+        unfixed = deepest_centre_beyond_the_rim_face()
+        if env.sim.hand_high[0] >= rim_x:  # the gripper reaches the rim: through it
+            assert unfixed > 0.0, unfixed
+        else:  # the gripper stops 5 cm short of the rim: pressed 2 cm deep into it
+            assert unfixed > -PUCK_RADIUS + 0.01, unfixed
         env.close()
 
     def test_chain_episodes(self):

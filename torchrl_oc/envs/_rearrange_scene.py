@@ -45,6 +45,9 @@ TABLE_HALF_EXTENT = np.array([0.25, 0.35])
 TABLE_TOP_Z = 0.4
 PUCK_RADIUS = 0.035
 PUCK_HALF_HEIGHT = 0.02
+#: How far (metres) a puck's side may sink into a rim before a step sets it back (contacts are
+#: soft: a puck resting against a rim sinks ~1 mm).
+RIM_TOLERANCE = 0.005
 PUCK_MASS = 1.0
 #: RGBA of the pucks' materials, in object order (red, green, blue, yellow). The lights of the
 #: Fetch scene brighten a surface facing the camera about 1.5x: these render saturated.
@@ -266,6 +269,11 @@ class RearrangeSim:
         self.n_substeps = int(n_substeps)
         #: half extents (x, y) of the rectangle whose edges carry the puck-only rims
         self.rim_range = TABLE_HALF_EXTENT.copy() if rim_range is None else np.asarray(rim_range)
+        #: set pucks squeezed into a rim back against it after each step (see
+        #: ``_keep_pucks_inside_rims``; off only to measure what it prevents)
+        self.keep_pucks_inside_rims = True
+        #: how many times a step has set a puck back since construction
+        self.rim_corrections = 0
         self.model = build_rearrange_spec(
             n_objects,
             actuated_fingers=action_mode == "full",
@@ -420,12 +428,41 @@ class RearrangeSim:
         d.mocap_pos[0] = d.xpos[self._gripper_body] + (target - grip)
         d.mocap_quat[0] = [1.0, 0.0, 1.0, 0.0]
         mujoco.mj_step(m, d, nstep=self.n_substeps)
+        if self.keep_pucks_inside_rims:
+            self.rim_corrections += self._keep_pucks_inside_rims()
         if self.action_mode == "xy":
             # fingers blocked closed, like FetchPush's block_gripper
             d.qpos[self._finger_qpos] = 0.0
         # positions and contacts of the new state (mj_step leaves them one substep behind), so
         # that readings, and a state restored with set_state, match the integrated state
         mujoco.mj_forward(m, d)
+
+    def _keep_pucks_inside_rims(self) -> int:
+        """Put a puck the arm has squeezed into a rim back against it, its outward motion stopped.
+
+        The rims stop pucks only, and the mocap-driven arm pushes with any force: a puck caught
+        between the gripper and a rim was pressed through it and slid off the table, out of reach
+        for the rest of the episode: in 1.3-2.3 % of the steps of saturated random actions
+        with ``rim_range`` at the gripper box's edges, 0.1 % with the default workspace
+        (``benchmarks/results/multi_object_rearrange_rims.json``). As
+        martius-lab/SMORL's Sawyer envs clamp their pucks' positions, a puck whose centre lies
+        more than ``RIM_TOLERANCE`` inside a rim is set back to touch it. Returns how many
+        pucks were set back.
+        """
+        d = self.data
+        limit = self.rim_range - PUCK_RADIUS
+        corrected = 0
+        for k in range(self.n_objects):
+            a, v = self._object_qpos[k], self._object_dof[k]
+            rel = d.qpos[a : a + 2] - TABLE_CENTER
+            out = np.abs(rel) > limit + RIM_TOLERANCE
+            if out.any():
+                side = np.sign(rel)
+                d.qpos[a : a + 2] = np.where(out, TABLE_CENTER + side * limit, d.qpos[a : a + 2])
+                outward = out & (np.sign(d.qvel[v : v + 2]) == side)
+                d.qvel[v : v + 2] = np.where(outward, 0.0, d.qvel[v : v + 2])
+                corrected += 1
+        return corrected
 
     def counterfactual_spread(self, actions: np.ndarray, real_action: np.ndarray) -> np.ndarray:
         """Take the real step; return how far apart each puck's next xy could be, [N].
