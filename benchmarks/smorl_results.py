@@ -16,7 +16,9 @@ finished run, ``ood.json`` of ``benchmarks/smorl_eval_ood.py``, ``eval_trace.jso
 ``benchmarks/smorl_training_subgoals.py`` where present) to ``benchmarks/results/smorl/<representation>_<policy>_<n>obj/seed<k>/`` (the
 folder name comes from the run's ``config.json``; ``_h<H>`` is added for a ``--horizon`` other
 than the mode's default, ``_concat`` for the no-attention ablation (``--aggregation concat``), ``_handrandom`` for
-``--hand-start random``, ``_<workspace>`` for ``--workspace reachable`` or ``inset``, ``_objects`` for visual
+``--hand-start random``, ``_<workspace>`` for ``--workspace reachable`` or ``inset``, ``_rimclamp`` for
+the runs made since MultiObjectRearrange sets pucks squeezed into a rim back (``--rim-clamp``, the
+default since 2026-12-21), ``_objects`` for visual
 runs with ``--slot-presence objects`` (the visual runs before the option counted every slot as
 present: ``area``), ``_perobject`` for ``--goal-density per_object``, ``_chain`` (``_chain<k>``) for
 ``--chain-subgoals 0`` (``k``),
@@ -72,6 +74,8 @@ def run_name(config: dict) -> str:
         name += f"_hand{config['hand_start']}"
     if config.get("workspace", "table") != "table":
         name += f"_{config['workspace']}"
+    if str(config.get("rim_clamp", False)) == "True":  # runs since the env's rim fix
+        name += "_rimclamp"
     if config["representation"] == "slots" and slot_presence(config) != "area":
         name += f"_{slot_presence(config)}"
     if config.get("goal_density", "pooled") != "pooled":

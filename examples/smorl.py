@@ -207,6 +207,10 @@ class Config:
     puck, as in the SMORL release's env, which keeps its pucks inside the hand's box; inset: the
     rims 5 cm inside the edges and the default gripper's box, whose edges then lie on the rims,
     so the gripper still gets behind a puck at a rim but has no room beyond the pucks"""
+    rim_clamp: bool = True
+    """set a puck the gripper squeezes into a rim back against it (MultiObjectRearrange's
+    rim_clamp; without it such pucks went through the rims, most often with --workspace
+    reachable or inset; --no-rim-clamp gives the runs before 2026-12-21)"""
     action_scale: float = 0.1
     """metres of gripper motion per unit action (MultiObjectRearrange's own default is Fetch's
     0.05; the SMORL release's Sawyer moves 0.1; at 0.05 random actions move a puck in half as
@@ -350,7 +354,11 @@ def chain_subgoals(cfg: Config) -> int:
 
 def env_options(cfg: Config) -> dict:
     """The ``MultiObjectRearrange`` options of training and evaluation envs alike."""
-    return {"action_scale": cfg.action_scale, **WORKSPACES[cfg.workspace]}
+    return {
+        "action_scale": cfg.action_scale,
+        "rim_clamp": cfg.rim_clamp,
+        **WORKSPACES[cfg.workspace],
+    }
 
 
 def episode_steps(cfg: Config) -> int:

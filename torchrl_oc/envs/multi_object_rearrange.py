@@ -165,6 +165,12 @@ class MultiObjectRearrangeEnv(EnvBase):
             extents ``(0.25, 0.35)``. At most those, and wide enough for ``object_range``
             plus the puck radius (0.035). For example ``rim_range=(0.2, 0.3)`` with
             ``hand_range=(0.25, 0.35)`` lets the gripper get 5 cm behind a puck at any rim.
+        rim_clamp: after each step, set a puck the gripper has squeezed into a rim back
+            against it (default). The mocap-driven arm pushes with any force, and without this
+            a puck pressed against a rim went through it in 1.3-2.3 % of the steps of
+            saturated random actions when the gripper's box reaches the rims (0.1 % with the
+            default workspace; ``benchmarks/results/multi_object_rearrange_rims.json``).
+            ``False`` gives the dynamics of the runs before 2026-12-21.
         chain_episodes: episodes that share one physical reset, >= 1 (default 1: every reset
             restores the start pose). With ``k > 1`` a reset that follows a truncated episode
             keeps the arm and the pucks where that episode left them (velocities included) and
@@ -266,6 +272,7 @@ class MultiObjectRearrangeEnv(EnvBase):
         hand_start: Literal["fixed", "random"] = "fixed",
         hand_range: tuple[float, float] | None = None,
         rim_range: tuple[float, float] | None = None,
+        rim_clamp: bool = True,
         chain_episodes: int = 1,
         from_pixels: bool = False,
         segmentation: bool = False,
@@ -394,6 +401,7 @@ class MultiObjectRearrangeEnv(EnvBase):
             hand_range=hand_range,
             rim_range=rim_range,
         )
+        self.sim.keep_pucks_inside_rims = bool(rim_clamp)
         self.hand_range = hand_range
         self.rim_range = rim_range
         if camera_zoom != 1.0:
