@@ -14,7 +14,9 @@ threshold), for arm and puck goals; for puck goals also the arm's own distance t
 position and to the puck after the first and the last step (the arm to the goal near 0: the
 policy reaches for the goal spot instead of pushing the puck there; the arm to the puck near 0:
 it goes to the puck), and the 2 cm square where most puck-goal episodes leave the arm, with
-their share (a policy that parks the arm at one point whatever the goal has collapsed). A
+their share (a policy that parks the arm at one point whatever the goal has collapsed); with
+ground-truth slots also the share of steps that end with a puck's centre more than 1 cm beyond
+a rim's face (pushed through it, ``benchmarks/multi_object_rearrange_rims.py``). A
 buffer that has wrapped around holds the last ``--buffer-size`` transitions; they are put back
 in collection order from its writer's cursor, and the episode numbers count from the first
 episode kept.
@@ -34,6 +36,21 @@ from pathlib import Path
 
 import torch
 from tensordict import TensorDict
+
+from torchrl_oc.envs._rearrange_scene import TABLE_CENTER, TABLE_HALF_EXTENT
+
+
+def rim_range(config: dict) -> torch.Tensor:
+    """The half extents of the run's rims (``examples/smorl.py --workspace``)."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "smorl.py"
+    spec = importlib.util.spec_from_file_location("smorl_example", path)
+    example = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("smorl_example", example)
+    spec.loader.exec_module(example)
+    rims = example.WORKSPACES[config.get("workspace", "table")]["rim_range"]
+    return torch.as_tensor(TABLE_HALF_EXTENT if rims is None else rims, dtype=torch.float32)
 
 
 def arm_test(config: dict):
@@ -119,12 +136,19 @@ def main() -> None:
     target_xy = (slots["where"][..., :2] * target[..., None]).sum(-2)
     arm_to_object = (arm_xy - target_xy).norm(dim=-1).reshape(-1, horizon)
     arm_end = arm_xy.reshape(-1, horizon, 2)[:, -1]
+    through_rim = None
+    if config["representation"] == "gt":  # puck centres more than 1 cm beyond a rim's face
+        pucks = slots["present"] & ~is_arm_what(slots["what"])
+        beyond = (slots["where"][..., :2] - torch.as_tensor(TABLE_CENTER)).abs() - rim_range(config)
+        through_rim = ((beyond.amax(-1) > 0.01) & pucks).any(-1).reshape(-1, horizon)
     blocks = []
     for lo in range(0, reward.shape[0], args.block):
         sl = slice(lo, lo + args.block)
         row = {
             "episodes": [first_episode + lo, first_episode + min(lo + args.block, reward.shape[0])]
         }
+        if through_rim is not None:
+            row["steps_with_a_puck_through_a_rim"] = round(float(through_rim[sl].float().mean()), 4)
         for name, mask in (("arm", is_arm[sl]), ("puck", ~is_arm[sl])):
             s, f = start[sl][mask], final[sl][mask]
             row[name] = {
