@@ -24,6 +24,8 @@ from pathlib import Path
 
 import torch
 
+from torchrl_oc.utils.run_dir import saved_config_argv
+
 ROOT = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location("smorl_example", ROOT / "examples" / "smorl.py")
 example = importlib.util.module_from_spec(_spec)
@@ -33,17 +35,9 @@ _spec.loader.exec_module(example)
 
 def load_config(run_dir: Path) -> example.Config:
     saved = json.loads((run_dir / "config.json").read_text())
-    argv = []
-    for field in dataclasses.fields(example.Config):
-        if field.name not in saved:  # an option newer than the run: its default
-            continue
-        value = saved[field.name]
-        flag = f"--{field.name.replace('_', '-')}"
-        if field.type == "bool":
-            argv.append(flag if value == "True" else f"--no-{flag[2:]}")
-        elif value != "":
-            argv += [flag, value]
-    return example.parse_config(argv)
+    # a run older than the env's rim fix (2026-12-21) is evaluated on the env it trained on
+    saved.setdefault("rim_clamp", "False")
+    return example.parse_config(saved_config_argv(example.Config, saved))
 
 
 def load_agent(run_dir: Path) -> tuple[example.Config, example.Agent, dict]:

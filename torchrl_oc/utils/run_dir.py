@@ -19,7 +19,14 @@ from typing import Any
 
 import torch
 
-__all__ = ["atomic_save", "load_checkpoint", "parse_dataclass", "prepare_logdir", "save_checkpoint"]
+__all__ = [
+    "atomic_save",
+    "load_checkpoint",
+    "parse_dataclass",
+    "prepare_logdir",
+    "saved_config_argv",
+    "save_checkpoint",
+]
 
 _TYPES = {"int": int, "float": float, "str": str, "Path": Path}
 
@@ -58,6 +65,40 @@ def parse_dataclass(
     if check is not None:
         check(cfg, parser)
     return cfg
+
+
+def saved_config_argv(config_cls: type, saved: Mapping[str, str]) -> list[str]:
+    """The command line that rebuilds a run's config from its ``config.json`` (``saved``).
+
+    Options newer than the run (absent from ``saved``) are left out, so they take their
+    defaults; an empty string value (an unset path) is left out too.
+
+    Examples:
+        >>> import dataclasses
+        >>> @dataclasses.dataclass
+        ... class Cfg:
+        ...     steps: int = 10
+        ...     progress: bool = True
+        ...     encoder: str = ""
+        ...     new_option: float = 0.5
+        >>> argv = saved_config_argv(Cfg, {"steps": "3", "progress": "False", "encoder": ""})
+        >>> argv
+        ['--steps', '3', '--no-progress']
+        >>> parse_dataclass(Cfg, argv)
+        Cfg(steps=3, progress=False, encoder='', new_option=0.5)
+    """
+    argv = []
+    for field in dataclasses.fields(config_cls):
+        if field.name not in saved:
+            continue
+        value = saved[field.name]
+        flag = f"--{field.name.replace('_', '-')}"
+        kind = field.type if isinstance(field.type, str) else field.type.__name__
+        if kind == "bool":
+            argv.append(flag if value == "True" else f"--no-{flag[2:]}")
+        elif value != "":
+            argv += [flag, value]
+    return argv
 
 
 def prepare_logdir(cfg, logdir: Path, resume: bool, resumable: Collection[str]) -> None:
