@@ -118,6 +118,8 @@ def summarize(run_dir: Path) -> dict:
         # runs before the option existed used MultiObjectRearrange's default, Fetch's 0.05 m
         "action_scale": float(config.get("action_scale", 0.05)),
         "workspace": config.get("workspace", "table"),
+        # runs before the env's rim fix (2026-12-21) let the gripper push pucks through the rims
+        "rim_clamp": str(config.get("rim_clamp", False)) == "True",
         "slot_presence": slot_presence(config),
         "goal_density": config.get("goal_density", "pooled"),
         "compiled": config.get("compile", "False") == "True",

@@ -587,19 +587,36 @@ def smorl() -> list[str]:
         f"({gt3['name']}: {gt3['last_ratio_to_passive']:.2f}; flat SAC "
         f"{_fmt(None if flat3 is None else flat3['last_ratio_to_passive'])})"
     )
-    for workspace in ("reachable", "inset"):
+    for workspace, rim_clamp in (
+        ("reachable", False),
+        ("inset", False),
+        ("table", True),
+        ("reachable", True),
+        ("inset", True),
+    ):
         other = _longest_run(
-            runs, policy="attention", n_objects=3, eval_n_objects=3, workspace=workspace
+            runs,
+            policy="attention",
+            n_objects=3,
+            eval_n_objects=3,
+            workspace=workspace,
+            rim_clamp=rim_clamp,
         )
         if other is None:
             continue
         state = f", {other['env_steps']:,} of {other['target_env_steps']:,} env steps" * bool(
             other["partial"]
         )
+        where = "the default workspace" if workspace == "table" else f"the {workspace} workspace"
+        option = "" if workspace == "table" else f"`--workspace {workspace}`"
+        if rim_clamp:
+            where += " with the rim fix"
+            option += ", `--rim-clamp`" if option else "`--rim-clamp`"
+        best = min(x for _, x in other["ratio_to_passive_per_eval"])
         verdict += (
-            f"; in the {workspace} workspace (`--workspace {workspace}`) "
+            f"; in {where} ({option}) "
             f"{'met' if other['last_ratio_to_passive'] <= 0.5 else 'not met'} "
-            f"({other['name']}: {other['last_ratio_to_passive']:.2f}{state})"
+            f"({other['name']}: {other['last_ratio_to_passive']:.2f}, best {best:.2f}{state})"
         )
     lines += [
         "",
@@ -762,10 +779,11 @@ def _other_visual_runs(runs: list[dict], shown: dict) -> str:
 
 def _longest_run(runs: list[dict], **match) -> dict | None:
     """The ground-truth SMORL run (goal attention) matching ``match`` with the most updates."""
-    match = {"representation": "gt", "workspace": "table", **match}
+    match = {"representation": "gt", "workspace": "table", "rim_clamp": False, **match}
     if match.get("policy") == "attention":
         match.setdefault("aggregation", "attention")
-    defaults = {"workspace": "table"}  # runs collected before the option existed
+    # runs collected before the options existed
+    defaults = {"workspace": "table", "rim_clamp": False}
     found = [r for r in runs if all(r.get(k, defaults.get(k)) == v for k, v in match.items())]
     return max(found, key=lambda r: r["updates"], default=None)
 
