@@ -236,6 +236,25 @@ def cai_rl() -> list[str]:
     return lines
 
 
+def cai_rl_eval(name: str = "cai_rl/FetchPickAndPlace/eval_200.json") -> list[str]:
+    data = _load(name)
+    if data is None:
+        return _missing(name)
+    rows = [
+        f"{r['variant']} seed {r['seed']} {r['success_rate']:.3f} "
+        f"[{r['success_95ci'][0]:.2f}, {r['success_95ci'][1]:.2f}] (in the run "
+        f"{r['in_run_success_rate']:.2f}; moved {r['object_moved']:.2f}, lifted "
+        f"{r['object_lifted']:.2f})"
+        for r in data["runs"]
+    ]
+    return [
+        f"**More test episodes for the final checkpoints** ({data['episodes']} deterministic "
+        f"episodes each, the same seeded envs for every run, success with its 95 % Wilson "
+        f"interval; `benchmarks/results/{name}`), `{data['command']}`: " + "; ".join(rows) + ".",
+        "",
+    ]
+
+
 def cai_episode_cost(name: str = "cai_rl_episode_cost.json") -> list[str]:
     data = _load(name)
     if data is None:
@@ -798,6 +817,7 @@ def render() -> str:
         variance_head,
         sampler_speed,
         cai_rl,
+        cai_rl_eval,
         cai_episode_cost,
         cai_episode_cost_cheap,
         cai_episode_cost_m05,
