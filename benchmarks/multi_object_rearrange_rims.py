@@ -22,6 +22,7 @@ Writes ``benchmarks/results/multi_object_rearrange_rims.json``.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import sys
 from pathlib import Path
@@ -32,13 +33,14 @@ import torch
 from torchrl_oc.envs._rearrange_scene import TABLE_CENTER
 from torchrl_oc.envs.multi_object_rearrange import MultiObjectRearrangeEnv
 
-OUT = Path(__file__).resolve().parent / "results" / "multi_object_rearrange_rims.json"
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "benchmarks" / "results" / "multi_object_rearrange_rims.json"
+_spec = importlib.util.spec_from_file_location("smorl_example", ROOT / "examples" / "smorl.py")
+_example = importlib.util.module_from_spec(_spec)
+sys.modules["smorl_example"] = _example
+_spec.loader.exec_module(_example)
 #: examples/smorl.py's --workspace choices (MultiObjectRearrange's hand_range / rim_range)
-WORKSPACES = {
-    "table": {},
-    "reachable": {"hand_range": (0.25, 0.35), "rim_range": (0.20, 0.30)},
-    "inset": {"rim_range": (0.20, 0.30)},
-}
+WORKSPACES = _example.WORKSPACES
 
 
 def count(workspace: dict, fix: bool, steps: int, n_objects: int, seed: int) -> dict:
@@ -89,7 +91,10 @@ def main() -> None:
         "action_scale": 0.1,
         "episode_steps": 20,
         "actions": "saturated random: each coordinate -1 or +1",
-        "workspaces": {k: {kk: list(v) for kk, v in w.items()} for k, w in WORKSPACES.items()},
+        "workspaces": {
+            k: {kk: None if v is None else list(v) for kk, v in w.items()}
+            for k, w in WORKSPACES.items()
+        },
         "results": results,
     }
     args.output.parent.mkdir(parents=True, exist_ok=True)

@@ -50,6 +50,11 @@ _spec = importlib.util.spec_from_file_location(
 ood = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(ood)
 example = ood.example
+_spec = importlib.util.spec_from_file_location(
+    "smorl_training_subgoals", ROOT / "benchmarks" / "smorl_training_subgoals.py"
+)
+subgoals = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(subgoals)
 
 
 def attempt_stats(trace, states, threshold: float, sim) -> list[dict]:
@@ -113,26 +118,6 @@ def summarize(rows: list[dict]) -> dict:
     }
 
 
-def common_arm_end(rows: list[dict], cell: float = 0.02) -> dict | None:
-    """The ``cell``-metre square where most attempts leave the gripper, and their share.
-
-    A policy that has collapsed parks the gripper at one point whatever the sub-goal; one that
-    pursues its pucks ends its attempts all over the table.
-    """
-    if not rows:
-        return None
-    cells: dict[tuple[int, int], list[list[float]]] = {}
-    for r in rows:
-        x, y = r["arm_end"]
-        cells.setdefault((round(x / cell), round(y / cell)), []).append(r["arm_end"])
-    ends = max(cells.values(), key=len)
-    return {
-        "cell_m": cell,
-        "xy": [round(mean(e[i] for e in ends), 3) for i in range(2)],
-        "share": len(ends) / len(rows),
-    }
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run_dir", type=Path)
@@ -188,7 +173,9 @@ def main() -> None:
         "attempts_by_goal": {
             str(k): summarize([r for r in rows if r["goal"] == k]) for k in range(cfg.n_objects)
         },
-        "most_common_arm_end": common_arm_end(rows),
+        "most_common_arm_end": subgoals.common_point(torch.tensor([r["arm_end"] for r in rows]))
+        if rows
+        else None,
     }
     print(json.dumps(out, indent=1))
     name = "eval_trace_stochastic.json" if args.stochastic else "eval_trace.json"

@@ -450,19 +450,17 @@ class RearrangeSim:
         pucks were set back.
         """
         d = self.data
+        xy_at = self._object_qpos[:, None] + np.arange(2)  # [N, 2] qpos indices of x, y
+        v_at = self._object_dof[:, None] + np.arange(2)  # linear velocity x, y
+        rel = d.qpos[xy_at] - TABLE_CENTER
         limit = self.rim_range - PUCK_RADIUS
-        corrected = 0
-        for k in range(self.n_objects):
-            a, v = self._object_qpos[k], self._object_dof[k]
-            rel = d.qpos[a : a + 2] - TABLE_CENTER
-            out = np.abs(rel) > limit + RIM_TOLERANCE
-            if out.any():
-                side = np.sign(rel)
-                d.qpos[a : a + 2] = np.where(out, TABLE_CENTER + side * limit, d.qpos[a : a + 2])
-                outward = out & (np.sign(d.qvel[v : v + 2]) == side)
-                d.qvel[v : v + 2] = np.where(outward, 0.0, d.qvel[v : v + 2])
-                corrected += 1
-        return corrected
+        out = np.abs(rel) > limit + RIM_TOLERANCE
+        if not out.any():
+            return 0
+        side = np.sign(rel)
+        d.qpos[xy_at] = np.where(out, TABLE_CENTER + side * limit, d.qpos[xy_at])
+        d.qvel[v_at] = np.where(out & (np.sign(d.qvel[v_at]) == side), 0.0, d.qvel[v_at])
+        return int(out.any(-1).sum())
 
     def counterfactual_spread(self, actions: np.ndarray, real_action: np.ndarray) -> np.ndarray:
         """Take the real step; return how far apart each puck's next xy could be, [N].

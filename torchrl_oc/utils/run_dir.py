@@ -31,6 +31,12 @@ __all__ = [
 _TYPES = {"int": int, "float": float, "str": str, "Path": Path}
 
 
+def _flag_and_kind(field: dataclasses.Field) -> tuple[str, str]:
+    """``("--field-name", "int")`` for a dataclass field (its type's name)."""
+    kind = field.type if isinstance(field.type, str) else field.type.__name__
+    return f"--{field.name.replace('_', '-')}", kind
+
+
 def parse_dataclass(
     config_cls: type,
     argv: list[str] | None = None,
@@ -55,8 +61,7 @@ def parse_dataclass(
     """
     parser = argparse.ArgumentParser(description=description)
     for field in dataclasses.fields(config_cls):
-        flag = f"--{field.name.replace('_', '-')}"
-        kind = field.type if isinstance(field.type, str) else field.type.__name__
+        flag, kind = _flag_and_kind(field)
         if kind == "bool":
             parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=field.default)
         else:
@@ -92,8 +97,7 @@ def saved_config_argv(config_cls: type, saved: Mapping[str, str]) -> list[str]:
         if field.name not in saved:
             continue
         value = saved[field.name]
-        flag = f"--{field.name.replace('_', '-')}"
-        kind = field.type if isinstance(field.type, str) else field.type.__name__
+        flag, kind = _flag_and_kind(field)
         if kind == "bool":
             argv.append(flag if value == "True" else f"--no-{flag[2:]}")
         elif value != "":
