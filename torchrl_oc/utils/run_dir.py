@@ -110,7 +110,9 @@ def prepare_logdir(cfg, logdir: Path, resume: bool, resumable: Collection[str]) 
 
     Writes ``config.json`` (every field as a string) and ``command.txt``. Raises
     ``SystemExit`` with the reason (nothing is written then). An option that the saved run
-    predates (absent from its ``config.json``) matches when it has its default value.
+    predates (absent from its ``config.json``) matches when it has its default value. A field
+    named ``logdir`` never has to match: a run directory may be moved or copied and resumed
+    there (to extend a finished run under a new name, for example).
 
     Examples:
         >>> import dataclasses, json, tempfile
@@ -119,6 +121,7 @@ def prepare_logdir(cfg, logdir: Path, resume: bool, resumable: Collection[str]) 
         ... class Cfg:
         ...     steps: int = 10
         ...     new_option: str = "off"
+        ...     logdir: str = "runs/a"
         >>> run = Path(tempfile.mkdtemp())
         >>> (run / "checkpoint").mkdir()
         >>> (run / "checkpoint" / "state.pt").touch()
@@ -129,6 +132,12 @@ def prepare_logdir(cfg, logdir: Path, resume: bool, resumable: Collection[str]) 
         ...     print(str(e).split("; ")[1])
         differing options (saved, now): {'new_option': (None, 'on')}. Use another --logdir or the saved options.
         >>> prepare_logdir(Cfg(), run, resume=True, resumable=())  # the default: it resumes
+        >>> prepare_logdir(Cfg(logdir="runs/b"), run, resume=True, resumable=())  # a moved run
+        >>> try:
+        ...     prepare_logdir(Cfg(steps=20), run, resume=True, resumable=())
+        ... except SystemExit as e:
+        ...     print(str(e).split("; ")[1].split(". ")[0])
+        differing options (saved, now): {'steps': ('10', '20')}
     """
     config_path = logdir / "config.json"
     current = {k: str(v) for k, v in dataclasses.asdict(cfg).items()}
@@ -144,7 +153,7 @@ def prepare_logdir(cfg, logdir: Path, resume: bool, resumable: Collection[str]) 
         differ = {
             k: (saved.get(k), v)
             for k, v in current.items()
-            if k not in resumable and saved.get(k, defaults.get(k)) != v
+            if k not in resumable and k != "logdir" and saved.get(k, defaults.get(k)) != v
         }
         if differ:
             raise SystemExit(
