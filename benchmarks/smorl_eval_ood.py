@@ -10,7 +10,10 @@ checkpoint's networks and runs :class:`~torchrl_oc.smorl.SubgoalComposer` episod
         --eval-n-objects 1 2 3 --episodes 20
 
 Writes ``ood.json`` into the run directory (and prints it): per number of objects the average
-final distance, the passive distance, their ratio and the success rate.
+final distance, the passive distance, their ratio and the success rate. With
+``--full-attempts`` every attempt gets its H steps even once its sub-goal is solved, as in the
+authors' code (``SubgoalComposer(stop_when_solved=False)``); that writes
+``ood_full_attempts.json``.
 """
 
 from __future__ import annotations
@@ -56,12 +59,22 @@ def main() -> None:
     parser.add_argument("run_dir", type=Path)
     parser.add_argument("--eval-n-objects", type=int, nargs="+", default=[1, 2, 3])
     parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument(
+        "--full-attempts",
+        action="store_true",
+        help="H steps per attempt, solved or not (the authors' evaluation); ood_full_attempts.json",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     cfg, agent, state = load_agent(args.run_dir)
     results = {}
     for n in args.eval_n_objects:
-        eval_cfg = dataclasses.replace(cfg, eval_n_objects=n, eval_episodes=args.episodes)
+        eval_cfg = dataclasses.replace(
+            cfg,
+            eval_n_objects=n,
+            eval_episodes=args.episodes,
+            eval_stop_when_solved=not args.full_attempts,
+        )
         evaluator = example.Evaluator(eval_cfg, agent)
         ev = evaluator(int(state["run"]["env_steps"]))
         evaluator.close()
@@ -71,11 +84,13 @@ def main() -> None:
     out = {
         "command": "python benchmarks/smorl_eval_ood.py " + " ".join(sys.argv[1:]),
         "trained_n_objects": cfg.n_objects,
+        "stop_when_solved": not args.full_attempts,
         "checkpoint_env_steps": int(state["run"]["env_steps"]),
         "checkpoint_updates": int(state["run"]["updates"]),
         "results": results,
     }
-    (args.run_dir / "ood.json").write_text(json.dumps(out, indent=1) + "\n")
+    name = "ood_full_attempts.json" if args.full_attempts else "ood.json"
+    (args.run_dir / name).write_text(json.dumps(out, indent=1) + "\n")
 
 
 if __name__ == "__main__":

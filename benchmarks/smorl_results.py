@@ -11,7 +11,7 @@ them in ``summary.json`` on a machine that no longer has their run directories.
 
 For every run directory found (``<root>/<name>/seed<k>/`` with a ``progress.csv``) this copies
 ``progress.csv``, ``progress.png``, ``config.json``, ``command.txt`` (and ``summary.json`` of a
-finished run, ``ood.json`` of ``benchmarks/smorl_eval_ood.py``, ``eval_trace.json`` (and
+finished run, ``ood.json`` (and ``ood_full_attempts.json``) of ``benchmarks/smorl_eval_ood.py``, ``eval_trace.json`` (and
 ``eval_trace_stochastic.json``) of ``benchmarks/smorl_eval_trace.py`` and ``training_subgoals.json`` of
 ``benchmarks/smorl_training_subgoals.py`` where present) to ``benchmarks/results/smorl/<representation>_<policy>_<n>obj/seed<k>/`` (the
 folder name comes from the run's ``config.json``; ``_h<H>`` is added for a ``--horizon`` other
@@ -51,6 +51,7 @@ FILES = (
     "command.txt",
     "summary.json",
     "ood.json",
+    "ood_full_attempts.json",
     "eval_trace.json",
     "eval_trace_stochastic.json",
     "training_subgoals.json",

@@ -169,6 +169,9 @@ class Config:
     """env steps between evaluations"""
     eval_episodes: int = 10
     """test episodes per evaluation"""
+    eval_stop_when_solved: bool = True
+    """end an evaluation attempt once its sub-goal is solved (SubgoalComposer's default);
+    --no-eval-stop-when-solved gives every attempt its H steps, as the authors' code does"""
     warmup_steps: int = 2000
     """env steps before the first update"""
     warmup_policy: str = "random"
@@ -678,6 +681,7 @@ class Evaluator:
                 goal_slots_fn,
                 reward=agent.reward,
                 horizon=horizon(cfg),
+                stop_when_solved=cfg.eval_stop_when_solved,
                 max_steps=self.max_steps,
                 generator=self.generator,
             )

@@ -229,3 +229,11 @@ def test_compiled_loss_trains_like_eager(tmp_path):
     assert len(noise_only) == 3  # actor, critic, target critic
     for key in eager.keys() - noise_only:
         torch.testing.assert_close(compiled[key], eager[key], rtol=1e-4, atol=1e-5, msg=key)
+
+
+@pytest.mark.parametrize("flag, stops", [([], True), (["--no-eval-stop-when-solved"], False)])
+def test_evaluation_attempts_stop_when_solved_or_run_their_horizon(flag, stops):
+    cfg = example.parse_config([*SMALL, "--policy", "attention", *flag])
+    evaluator = example.Evaluator(cfg, example.Agent(cfg, example.pretrain_data(cfg)))
+    assert evaluator.composer.stop_when_solved is stops
+    evaluator.close()

@@ -86,3 +86,30 @@ def test_last_states_follow_the_attempts():
     assert distances[0].mean().item() == pytest.approx(stats["initial_distance"])
     assert distances[-1].mean().item() == pytest.approx(stats["final_distance"])
     env.close()
+
+
+@pytest.mark.parametrize("stop_when_solved", [True, False])
+def test_an_attempt_stops_when_solved_or_runs_its_horizon(stop_when_solved):
+    env = make_smorl_env(1, max_episode_steps=100)
+    env.set_seed(3)
+
+    def arm_nearby(td):  # one sub-goal: the arm 8 cm along +x
+        arm = td["slots"][:1]
+        where = arm["where"] + torch.tensor([0.08, 0.0])
+        return TensorDict({"what": arm["what"], "where": where, "present": arm["present"]}, [1])
+
+    def reach(td):  # proportional control of the arm towards the goal's where
+        error = td["goal", "where"] - td["slots", "where"][0]
+        return td.set("action", (10 * error).clamp(-1, 1))
+
+    composer = SubgoalComposer(
+        env, reach, arm_nearby, horizon=20, stop_when_solved=stop_when_solved
+    )
+    stats = composer.run_episode()
+    ((goal, taken, skipped),) = composer.last_trace
+    assert goal == 0 and not skipped
+    if stop_when_solved:
+        assert 1 <= taken < 20 and stats["steps"] == taken  # solved, so the episode ended
+    else:
+        assert taken == 20 and stats["steps"] == 20  # held for H steps, then found solved
+    env.close()

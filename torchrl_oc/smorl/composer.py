@@ -34,8 +34,10 @@ class SubgoalComposer:
     ``"goal_pixels"``), pick a random present sub-goal and go cyclically. At each visit the
     sub-goal is checked with ``reward`` (solved: matched and within ``solved_threshold``); a
     solved one is skipped, otherwise the policy pursues it (written to ``goal_key``) for up to
-    ``horizon`` steps, stopping early once it is solved. The episode ends after ``max_steps``
-    env steps or once every sub-goal is solved at the same time.
+    ``horizon`` steps, stopping early once it is solved (``stop_when_solved=True``, the
+    default), or for exactly ``horizon`` steps (``stop_when_solved=False``, as the authors' code,
+    martius-lab/SMORL ``rlkit/envs/gt_wrapper.py``, switches sub-goals only every H steps). The
+    episode ends after ``max_steps`` env steps or once every sub-goal is solved at a visit.
 
     The env must be unbatched and write ``slots_key`` (and, for the metrics, the objects'
     ``distance_key`` to their goals and ``success_key``, as MultiObjectRearrange does).
@@ -49,6 +51,8 @@ class SubgoalComposer:
         reward (MatchingReward): decides "solved"; its keys are not used (it is called on the
             slots of ``slots_key``). Defaults to ``MatchingReward()``.
         horizon (int): H, steps per attempt. Defaults to 20 (rearrange; 15 for push).
+        stop_when_solved (bool): end an attempt as soon as its sub-goal is solved (default
+            ``True``), or always give it ``horizon`` steps (``False``).
         max_steps (int, optional): steps per episode; defaults to ``env.max_episode_steps``.
         slots_key, goal_key (NestedKey): defaults ``"slots"``, ``"goal"``.
         distance_key (NestedKey): per-object goal distance. Defaults to ``"object_distance"``.
@@ -82,6 +86,7 @@ class SubgoalComposer:
         *,
         reward: MatchingReward | None = None,
         horizon: int = 20,
+        stop_when_solved: bool = True,
         max_steps: int | None = None,
         slots_key: NestedKey = "slots",
         goal_key: NestedKey = "goal",
@@ -102,6 +107,7 @@ class SubgoalComposer:
         self.env, self.policy, self.goal_slots_fn = env, policy, goal_slots_fn
         self.reward = reward if reward is not None else MatchingReward()
         self.horizon, self.max_steps = horizon, int(max_steps)
+        self.stop_when_solved = bool(stop_when_solved)
         self.slots_key, self.goal_key = slots_key, goal_key
         self.distance_key, self.success_key = distance_key, success_key
         self.generator = generator
@@ -156,7 +162,9 @@ class SubgoalComposer:
                 td = self.env.step(td).get("next")
                 taken += 1
                 steps += 1
-                if bool(self._solved(td, goals[current : current + 1])[0]):
+                if self.stop_when_solved and bool(
+                    self._solved(td, goals[current : current + 1])[0]
+                ):
                     break
             trace.append((current, taken, False))
             states.append(td.clone())
