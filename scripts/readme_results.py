@@ -632,10 +632,21 @@ def smorl() -> list[str]:
             where += " with the rim fix"
             option += ", `--rim-clamp`" if option else "`--rim-clamp`"
         best = min(x for _, x in other["ratio_to_passive_per_eval"])
+        flat = _longest_run(
+            runs, policy="flat", n_objects=3, workspace=workspace, rim_clamp=rim_clamp
+        )
+        flat_state = (
+            ""
+            if flat is None
+            else f"; flat SAC {flat['last_ratio_to_passive']:.2f}"
+            + f", {flat['env_steps']:,} of {flat['target_env_steps']:,} env steps"
+            * bool(flat["partial"])
+        )
         verdict += (
             f"; in {where} ({option}) "
             f"{'met' if other['last_ratio_to_passive'] <= 0.5 else 'not met'} "
-            f"({other['name']}: {other['last_ratio_to_passive']:.2f}, best {best:.2f}{state})"
+            f"({other['name']}: {other['last_ratio_to_passive']:.2f}, best {best:.2f}{state}"
+            f"{flat_state})"
         )
     lines += [
         "",
@@ -716,6 +727,44 @@ def _visual_one_object(runs: list[dict], gt_one: dict | None) -> list[str]:
                 f"; the ground-truth run {gt_one['name']} at the same env steps: {', '.join(same)}"
             )
     return [line + ".", ""]
+
+
+def smorl_final_evals() -> list[str]:
+    """The final checkpoints on more evaluation episodes (``ood.json`` on the trained number
+    of objects), and with every attempt held for H steps (``ood_full_attempts.json``)."""
+    data = _load("smorl/summary.json")
+    if data is None:
+        return []
+    rows = []
+    for run in data["runs"]:
+        folder = f"smorl/{run['name']}/seed{run['seed']}"
+        n = str(run["n_objects"])
+        evals = [_load(f"{folder}/{name}") for name in ("ood.json", "ood_full_attempts.json")]
+        cells = [None if ev is None or n not in ev["results"] else ev["results"][n] for ev in evals]
+        if cells[0] is None and cells[1] is None:
+            continue
+        steps = next(ev["checkpoint_env_steps"] for ev in evals if ev is not None)
+        shown = [
+            "-"
+            if c is None
+            else f"{c['ratio_to_passive']:.2f} ({c['success_rate']:.2f}, {c['eval_episodes']})"
+            for c in cells
+        ]
+        rows.append(f"| {run['name']} | {steps:,} | {shown[0]} | {shown[1]} |")
+    if not rows:
+        return []
+    return [
+        "**Final checkpoints on more episodes** (`python benchmarks/smorl_eval_ood.py RUN_DIR "
+        "--eval-n-objects N --episodes 100`, on the trained number of objects; "
+        "`--full-attempts` holds every attempt for its H steps, as the authors' code does, "
+        "instead of moving on once its sub-goal is solved):",
+        "",
+        "| run | checkpoint (env steps) | final distance / passive (success, episodes) "
+        "| the same, attempts held for H steps |",
+        "|---|---|---|---|",
+        *rows,
+        "",
+    ]
 
 
 def smorl_eval_traces() -> list[str]:
@@ -825,6 +874,7 @@ def render() -> str:
         cai_episode_cost_score_bf16,
         object_discovery,
         smorl,
+        smorl_final_evals,
         smorl_eval_traces,
         smorl_compile,
         env_throughput,
