@@ -744,12 +744,7 @@ def smorl_final_evals() -> list[str]:
         if cells[0] is None and cells[1] is None:
             continue
         steps = next(ev["checkpoint_env_steps"] for ev in evals if ev is not None)
-        shown = [
-            "-"
-            if c is None
-            else f"{c['ratio_to_passive']:.2f} ({c['success_rate']:.2f}, {c['eval_episodes']})"
-            for c in cells
-        ]
+        shown = ["-" if c is None else _ratio_with_error(c) for c in cells]
         rows.append(f"| {run['name']} | {steps:,} | {shown[0]} | {shown[1]} |")
     if not rows:
         return []
@@ -757,7 +752,8 @@ def smorl_final_evals() -> list[str]:
         "**Final checkpoints on more episodes** (`python benchmarks/smorl_eval_ood.py RUN_DIR "
         "--eval-n-objects N --episodes 100`, on the trained number of objects; "
         "`--full-attempts` holds every attempt for its H steps, as the authors' code does, "
-        "instead of moving on once its sub-goal is solved):",
+        "instead of moving on once its sub-goal is solved; ± one standard error of the final "
+        "distance over the episodes, divided by the passive distance, where recorded):",
         "",
         "| run | checkpoint (env steps) | final distance / passive (success, episodes) "
         "| the same, attempts held for H steps |",
@@ -765,6 +761,16 @@ def smorl_final_evals() -> list[str]:
         *rows,
         "",
     ]
+
+
+def _ratio_with_error(ev: dict) -> str:
+    """``ratio +- standard error (success, episodes)``; the error treats the passive distance
+    (the same episodes' start) as fixed: ``final_distance_sem / passive_distance``."""
+    error = ev.get("final_distance_sem")
+    shown = f"{ev['ratio_to_passive']:.2f}"
+    if error is not None and error == error:  # not NaN
+        shown += f" ± {error / ev['passive_distance']:.2f}"
+    return f"{shown} ({ev['success_rate']:.2f}, {ev['eval_episodes']})"
 
 
 def smorl_eval_traces() -> list[str]:

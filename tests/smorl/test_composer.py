@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -65,8 +67,13 @@ def test_all_solved_ends_the_episode_and_evaluate_averages():
     stats = composer.evaluate(1)
     assert stats["eval_episodes"] == 1 and stats["mean_steps"] == 100
     assert 0 <= stats["success_rate"] <= 1
-    passive_stats = SubgoalComposer(env, passive, gt.goal_slots, horizon=20).evaluate(1)
+    passive_composer = SubgoalComposer(env, passive, gt.goal_slots, horizon=20)
+    passive_stats = passive_composer.evaluate(3)
     assert passive_stats["avg_final_distance"] == pytest.approx(passive_stats["passive_distance"])
+    finals = torch.tensor([r["final_distance"] for r in passive_composer.last_episodes])
+    assert len(finals) == 3 and finals.std() > 0  # three different episodes
+    assert passive_stats["final_distance_sem"] == pytest.approx(float(finals.std()) / 3**0.5)
+    assert math.isnan(passive_composer.evaluate(1)["final_distance_sem"])
     with pytest.raises(ValueError, match="horizon must be a positive int"):
         SubgoalComposer(env, passive, gt.goal_slots, horizon=0)
     env.close()

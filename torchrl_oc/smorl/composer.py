@@ -10,6 +10,7 @@ the passive policy (no movement), and success (every object within 0.05).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import torch
@@ -187,6 +188,7 @@ class SubgoalComposer:
 
         Returns:
             dict: ``avg_final_distance`` (mean object-goal distance at the end),
+            ``final_distance_sem`` (its standard error over the episodes; NaN for one),
             ``passive_distance`` (the same at reset: what the passive policy, which moves
             nothing, ends with), ``success_rate``, ``mean_steps``, ``eval_episodes``.
         """
@@ -194,9 +196,14 @@ class SubgoalComposer:
             raise ValueError(f"num_episodes must be a positive int, got {num_episodes!r}.")
         with set_exploration_type(exploration_type):
             runs = [self.run_episode() for _ in range(num_episodes)]
+        #: the per-episode results of the last ``evaluate`` (``run_episode``'s dicts)
+        self.last_episodes = runs
         mean = lambda k: sum(r[k] for r in runs) / len(runs)  # noqa: E731
+        finals = torch.tensor([r["final_distance"] for r in runs], dtype=torch.float64)
+        sem = float(finals.std() / len(runs) ** 0.5) if len(runs) > 1 else math.nan
         return {
             "avg_final_distance": mean("final_distance"),
+            "final_distance_sem": sem,
             "passive_distance": mean("initial_distance"),
             "success_rate": mean("success"),
             "mean_steps": mean("steps"),
