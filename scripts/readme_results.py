@@ -750,7 +750,7 @@ def smorl_final_evals() -> list[str]:
         return []
     return [
         "**Final checkpoints on more episodes** (`python benchmarks/smorl_eval_ood.py RUN_DIR "
-        "--eval-n-objects N --episodes 100`, on the trained number of objects; "
+        "--eval-n-objects N --episodes K`, on the trained number of objects; "
         "`--full-attempts` holds every attempt for its H steps, as the authors' code does, "
         "instead of moving on once its sub-goal is solved; ± one standard error of the final "
         "distance over the episodes, divided by the passive distance, where recorded):",
