@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -623,9 +624,7 @@ def smorl() -> list[str]:
         )
         if other is None:
             continue
-        state = f", {other['env_steps']:,} of {other['target_env_steps']:,} env steps" * bool(
-            other["partial"]
-        )
+        state = _partial_steps(other)
         where = "the default workspace" if workspace == "table" else f"the {workspace} workspace"
         option = "" if workspace == "table" else f"`--workspace {workspace}`"
         if rim_clamp:
@@ -638,9 +637,7 @@ def smorl() -> list[str]:
         flat_state = (
             ""
             if flat is None
-            else f"; flat SAC {flat['last_ratio_to_passive']:.2f}"
-            + f", {flat['env_steps']:,} of {flat['target_env_steps']:,} env steps"
-            * bool(flat["partial"])
+            else f"; flat SAC {flat['last_ratio_to_passive']:.2f}{_partial_steps(flat)}"
         )
         verdict += (
             f"; in {where} ({option}) "
@@ -763,12 +760,17 @@ def smorl_final_evals() -> list[str]:
     ]
 
 
+def _partial_steps(run: dict) -> str:
+    """``", 30,000 of 150,000 env steps"`` for a partial SMORL run, ``""`` for a finished one."""
+    return f", {run['env_steps']:,} of {run['target_env_steps']:,} env steps" * bool(run["partial"])
+
+
 def _ratio_with_error(ev: dict) -> str:
     """``ratio +- standard error (success, episodes)``; the error treats the passive distance
     (the same episodes' start) as fixed: ``final_distance_sem / passive_distance``."""
     error = ev.get("final_distance_sem")
     shown = f"{ev['ratio_to_passive']:.2f}"
-    if error is not None and error == error:  # not NaN
+    if error is not None and not math.isnan(error):
         shown += f" ± {error / ev['passive_distance']:.2f}"
     return f"{shown} ({ev['success_rate']:.2f}, {ev['eval_episodes']})"
 
