@@ -268,6 +268,9 @@ class Config:
     compile: bool = False
     """torch.compile the SAC loss forward (about 2 minutes to compile; see
     benchmarks/results/smorl_update_speed_compile.json for its speed and numerics)"""
+    bf16: bool = False
+    """run the SAC loss forward under bf16 autocast (the CPU's AMX; speed and numerics against
+    fp32 by batch size: benchmarks/results/smorl_update_bf16.json)"""
     progress: bool = True
     """show a tqdm bar"""
 
@@ -548,10 +551,11 @@ class Agent:
     def loss_terms(self, batch) -> tuple[torch.Tensor, torch.Tensor]:
         """The summed SAC loss of a batch and its detached ``LOSS_STATS`` (compiled under
         ``--compile``)."""
-        out = self.loss(batch)
-        loss = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.cfg.bf16):
+            out = self.loss(batch)
+        loss = (out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]).float()
         terms = [out["loss_actor"], out["loss_qvalue"], out["alpha"], out["entropy"]]
-        return loss, torch.stack(terms).detach()
+        return loss, torch.stack([t.float() for t in terms]).detach()
 
     def state_dict(self) -> dict:
         return {

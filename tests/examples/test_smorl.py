@@ -237,3 +237,36 @@ def test_evaluation_attempts_stop_when_solved_or_run_their_horizon(flag, stops):
     evaluator = example.Evaluator(cfg, example.Agent(cfg, example.pretrain_data(cfg)))
     assert evaluator.composer.stop_when_solved is stops
     evaluator.close()
+
+
+def test_bf16_loss_is_fp32_and_close_to_fp32():
+    """``--bf16`` runs the SAC loss under bf16 autocast; its loss and statistics stay fp32 and
+    near the fp32 loss of the same parameters, batch and actor noise."""
+    out = {}
+    for flag in ("--no-bf16", "--bf16"):
+        cfg = example.parse_config([*SMALL, "--policy", "attention", "--n-objects", "2", flag])
+        torch.manual_seed(0)  # the same networks
+        agent = example.Agent(cfg, example.pretrain_data(cfg))
+        batch = _relabelled_batch(cfg, agent)
+        torch.manual_seed(1)  # the same actor noise
+        loss, terms = agent.loss_terms(batch)
+        loss.backward()
+        grad = torch.cat([p.grad.flatten() for p in agent.loss.parameters() if p.grad is not None])
+        out[flag] = loss, terms, grad
+    (loss32, terms32, grad32), (loss16, terms16, grad16) = out.values()
+    assert loss16.dtype == terms16.dtype == torch.float32
+    torch.testing.assert_close(terms16, terms32, rtol=0.1, atol=0.02)
+    assert (grad16 - grad32).norm() < 0.2 * grad32.norm()
+    assert not torch.equal(grad16, grad32)  # autocast did run in bf16
+
+
+def _relabelled_batch(cfg, agent):
+    env = example.train_env_factory(cfg, agent)()
+    env.set_seed(0)
+    with torch.no_grad():
+        agent.rb.extend(
+            env.rollout(3 * example.episode_steps(cfg), agent.actor, break_when_any_done=False)
+        )
+    env.close()
+    agent.rb._rng.manual_seed(0)
+    return agent.rb.sample()
