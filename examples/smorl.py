@@ -35,6 +35,7 @@ Usage::
 
     python examples/smorl.py --n-objects 3 --steps 60000 --logdir runs/smorl/gt_attention_3obj/seed0
     python examples/smorl.py ... --resume      # continue a killed run from its last checkpoint
+    python examples/smorl.py --n-objects 2 ... --init-from RUN_DIR  # start from another run's networks
 """
 
 from __future__ import annotations
@@ -165,6 +166,11 @@ class Config:
     """env steps between checkpoints (0: only at the end)"""
     resume: bool = False
     """continue from logdir/checkpoint"""
+    init_from: str = ""
+    """the run directory (--logdir) of an earlier run of this script whose last networks (actor,
+    twin critics and their targets, entropy coefficient) start this run, e.g. a curriculum over
+    numbers of objects (the attention networks read any number of slots); the replay buffer,
+    optimiser, goal density and counters start fresh. The networks must have the same shapes"""
     eval_every: int = 5000
     """env steps between evaluations"""
     eval_episodes: int = 10
@@ -573,6 +579,30 @@ class Agent:
             self.density.load_state_dict(state["density"])
 
 
+def init_networks(agent: Agent, run_dir: str | Path) -> int:
+    """Load the networks of another run's last checkpoint into ``agent`` (``--init-from``);
+    returns the env steps that run had trained."""
+    path = Path(run_dir) / "checkpoint" / "state.pt"
+    if not path.is_file():
+        raise ValueError(
+            f"--init-from {run_dir}: there is no checkpoint/state.pt there; give the --logdir of "
+            "an earlier examples/smorl.py run"
+        )
+    state = torch.load(path, weights_only=False)
+    ours, theirs = agent.loss.state_dict(), state["agent"]["loss"]
+    misfit = sorted(set(ours) ^ set(theirs)) or [
+        k for k in ours if ours[k].shape != theirs[k].shape
+    ]
+    if misfit:
+        raise ValueError(
+            f"--init-from {run_dir}: its networks do not fit this run's ({misfit[0]} and "
+            f"{len(misfit) - 1} more differ); use the same --representation, --policy, --encoder "
+            "and network sizes"
+        )
+    agent.loss.load_state_dict(theirs)
+    return int(state["run"]["env_steps"])
+
+
 def pretrain_data(cfg: Config) -> dict:
     """Random-action rollouts: slots for the goal density (attention), states for the normalisers."""
     seed = cfg.seed + 17
@@ -731,10 +761,14 @@ def main(argv: list[str] | None = None) -> dict:
         # a clear error before anything is written
         make_slot_transform("slots", cfg.encoder, presence=cfg.slot_presence)
     pretrain = pretrain_data(cfg)  # it checks the encoder's slots, before anything is written
-    prepare_logdir(cfg, cfg.logdir, cfg.resume, RESUMABLE)
     agent = Agent(cfg, pretrain)
+    init_env_steps = 0  # a resumed run gets its networks from its own checkpoint
+    if cfg.init_from and not cfg.resume:
+        init_env_steps = init_networks(agent, cfg.init_from)  # before anything is written
+    prepare_logdir(cfg, cfg.logdir, cfg.resume, RESUMABLE)
     evaluator = Evaluator(cfg, agent)
     run = {"env_steps": 0, "episodes": 0, "updates": 0, "update_credit": 0.0, "rows": []}
+    run["init_from_env_steps"] = init_env_steps
     run.update(wall_time_s=0.0, collect_s=0.0, update_s=0.0, eval_s=0.0)
     checkpoint = cfg.logdir / "checkpoint"
     state = torch.load(checkpoint / "state.pt", weights_only=False) if cfg.resume else None

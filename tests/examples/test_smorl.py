@@ -270,3 +270,31 @@ def _relabelled_batch(cfg, agent):
     env.close()
     agent.rb._rng.manual_seed(0)
     return agent.rb.sample()
+
+
+def test_init_from_starts_with_another_runs_networks(tmp_path):
+    """``--init-from``: a 2-object run starts from a 1-object run's networks (a curriculum), with
+    its own buffer; other network shapes or a folder without a checkpoint are refused before
+    anything is written."""
+    source = tmp_path / "one"
+    example.main([*SMALL, "--policy", "attention", "--steps", "80", "--logdir", str(source)])
+    trained = torch.load(source / "checkpoint" / "state.pt", weights_only=False)["agent"]["loss"]
+    cfg = example.parse_config([*SMALL, "--policy", "attention", "--n-objects", "2"])
+    agent = example.Agent(cfg, example.pretrain_data(cfg))
+    assert example.init_networks(agent, source) == 80
+    for key, value in agent.loss.state_dict().items():
+        torch.testing.assert_close(value, trained[key], rtol=0, atol=0, msg=key)
+    assert len(agent.rb) == 0
+    target = tmp_path / "two"
+    argv = [*SMALL, "--policy", "attention", "--n-objects", "2", "--steps", "40"]
+    summary = example.main([*argv, "--init-from", str(source), "--logdir", str(target)])
+    assert summary["init_from_env_steps"] == 80 and summary["env_steps"] == 40
+    assert json.loads((target / "config.json").read_text())["init_from"] == str(source)
+    for bad, match in (
+        (["--num-cells", "16"], "networks do not fit"),
+        (["--init-from", str(tmp_path / "missing")], "no checkpoint"),
+    ):
+        never = tmp_path / "never"
+        with pytest.raises(ValueError, match=match):
+            example.main([*argv, "--init-from", str(source), *bad, "--logdir", str(never)])
+        assert not never.exists()
