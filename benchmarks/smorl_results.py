@@ -21,7 +21,8 @@ the runs made since MultiObjectRearrange sets pucks squeezed into a rim back (``
 default since 2026-12-21), ``_objects`` for visual
 runs with ``--slot-presence objects`` (the visual runs before the option counted every slot as
 present: ``area``), ``_perobject`` for ``--goal-density per_object``, ``_chain`` (``_chain<k>``) for
-``--chain-subgoals 0`` (``k``),
+``--chain-subgoals 0`` (``k``), ``_b<n>`` for a batch size other than 256, ``_init`` for a run
+started from another run's networks (``--init-from``),
 ``_<k>k`` for a budget other than the first runs' 30,000 env steps, and ``_eval<m>obj`` when it
 was evaluated on another number of objects), draws one overlay PNG per number of training
 objects with the
@@ -84,6 +85,10 @@ def run_name(config: dict) -> str:
     chain = int(config.get("chain_subgoals", 1))
     if chain != 1:  # training sub-goals per physical reset; 0: 2N - 1
         name += "_chain" if chain == 0 else f"_chain{chain}"
+    if int(config.get("batch_size", 256)) != 256:  # every run before 2026-12-22 used 256
+        name += f"_b{int(config['batch_size'])}"
+    if config.get("init_from"):  # it started from another run's networks
+        name += "_init"
     if int(config["steps"]) != 30000:  # the budget of the first runs
         name += f"_{int(config['steps']) // 1000}k"
     eval_n = int(config.get("eval_n_objects", 0))
@@ -123,6 +128,7 @@ def summarize(run_dir: Path) -> dict:
         "rim_clamp": str(config.get("rim_clamp", False)) == "True",
         "slot_presence": slot_presence(config),
         "goal_density": config.get("goal_density", "pooled"),
+        "init_from": config.get("init_from") or None,
         "compiled": config.get("compile", "False") == "True",
         "eval_episodes": int(config["eval_episodes"]),
         "last_avg_final_distance": last.get("avg_final_distance"),
