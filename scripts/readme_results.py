@@ -845,7 +845,8 @@ def _other_visual_runs(runs: list[dict], shown: dict) -> str:
         if r["representation"] == "slots" and r["n_objects"] == 2 and r["name"] != shown["name"]
     ]
     parts = [
-        f"{r['name']} ({r['env_steps']:,} env steps{', partial' if r['partial'] else ''}) "
+        f"{r['name']} ({r['env_steps']:,} env steps{', partial' if r['partial'] else ''}"
+        f"{', started from the networks of another run (--init-from)' if r.get('init_from') else ''}) "
         f"{r['last_ratio_to_passive']:.2f} (best "
         f"{min(x for _, x in r['ratio_to_passive_per_eval']):.2f})"
         for r in others
