@@ -837,6 +837,29 @@ def smorl_compile() -> list[str]:
     ]
 
 
+def smorl_bf16() -> list[str]:
+    data = _load("smorl_update_bf16.json")
+    if data is None:
+        return _missing("smorl_update_bf16.json")
+    parts = []
+    for row in data["results"]:
+        later = row["rounds"][1:] or row["rounds"]
+        fp32 = sum(r["fp32_update_ms"] for r in later) / len(later)
+        bf16 = sum(r["bf16_update_ms"] for r in later) / len(later)
+        parts.append(
+            f"batch {row['batch_size']}: {fp32:.1f} -> {bf16:.1f} ms ({row['speedup']:.2f}x; loss "
+            f"terms within {row['max_rel_diff_loss_terms']:.1e} relative, gradients within "
+            f"{row['max_rel_diff_grad_norm']:.1e} of their norm)"
+        )
+    return [
+        f"**SMORL `--bf16`** (the SAC loss forward under CPU bf16 autocast; one "
+        f"{'compiled ' if data['results'][0]['compiled'] else ''}update, {data['n_objects']} "
+        f"objects, fp32 and bf16 alternated, one other job on the 2 cores; no learning run uses it "
+        f"yet, so it is off by default), `{data['command']}`: " + "; ".join(parts) + ".",
+        "",
+    ]
+
+
 def _other_visual_runs(runs: list[dict], shown: dict) -> str:
     """`` Other visual 2-object runs: name (env steps) last ratio (best ...); ...`` or ``""``."""
     others = [
@@ -886,6 +909,7 @@ def render() -> str:
         smorl_final_evals,
         smorl_eval_traces,
         smorl_compile,
+        smorl_bf16,
         env_throughput,
     ):
         lines += section()
