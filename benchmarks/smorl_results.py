@@ -22,7 +22,7 @@ default since 2026-12-21), ``_objects`` for visual
 runs with ``--slot-presence objects`` (the visual runs before the option counted every slot as
 present: ``area``), ``_perobject`` for ``--goal-density per_object``, ``_chain`` (``_chain<k>``) for
 ``--chain-subgoals 0`` (``k``), ``_b<n>`` for a batch size other than 256, ``_init`` for a run
-started from another run's networks (``--init-from``),
+started from another run's networks (``--init-from``), ``_bf16`` for ``--bf16``,
 ``_<k>k`` for a budget other than the first runs' 30,000 env steps, and ``_eval<m>obj`` when it
 was evaluated on another number of objects), draws one overlay PNG per number of training
 objects with the
@@ -89,6 +89,8 @@ def run_name(config: dict) -> str:
         name += f"_b{int(config['batch_size'])}"
     if config.get("init_from"):  # it started from another run's networks
         name += "_init"
+    if str(config.get("bf16", False)) == "True":  # the SAC loss under bf16 autocast
+        name += "_bf16"
     if int(config["steps"]) != 30000:  # the budget of the first runs
         name += f"_{int(config['steps']) // 1000}k"
     eval_n = int(config.get("eval_n_objects", 0))
@@ -129,6 +131,7 @@ def summarize(run_dir: Path) -> dict:
         "slot_presence": slot_presence(config),
         "goal_density": config.get("goal_density", "pooled"),
         "init_from": config.get("init_from") or None,
+        "bf16": str(config.get("bf16", False)) == "True",
         "compiled": config.get("compile", "False") == "True",
         "eval_episodes": int(config["eval_episodes"]),
         "last_avg_final_distance": last.get("avg_final_distance"),
