@@ -275,8 +275,10 @@ class Config:
     """torch.compile the SAC loss forward (about 2 minutes to compile; see
     benchmarks/results/smorl_update_speed_compile.json for its speed and numerics)"""
     bf16: bool = False
-    """run the SAC loss forward under bf16 autocast (the CPU's AMX; speed and numerics against
-    fp32 by batch size: benchmarks/results/smorl_update_bf16.json)"""
+    """run the SAC loss forward under bf16 autocast (the CPU's AMX; 1.3-1.6x faster updates,
+    benchmarks/results/smorl_update_bf16.json); off by default: on 1 object the critic of a bf16
+    run diverged (loss 8e24 by 20k env steps) where the same fp32 run learned to push
+    (benchmarks/results/smorl/README.md)"""
     progress: bool = True
     """show a tqdm bar"""
 

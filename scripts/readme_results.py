@@ -854,8 +854,9 @@ def smorl_bf16() -> list[str]:
     return [
         f"**SMORL `--bf16`** (the SAC loss forward under CPU bf16 autocast; one "
         f"{'compiled ' if data['results'][0]['compiled'] else ''}update, {data['n_objects']} "
-        f"objects, fp32 and bf16 alternated, one other job on the 2 cores; no learning run uses it "
-        f"yet, so it is off by default), `{data['command']}`: " + "; ".join(parts) + ".",
+        f"objects, fp32 and bf16 alternated, one other job on the 2 cores; off by default: on 1 "
+        f"object the critic of the bf16 run diverged where fp32 learned to push, see the `_bf16` "
+        f"run in the SMORL table), `{data['command']}`: " + "; ".join(parts) + ".",
         "",
     ]
 
