@@ -45,22 +45,6 @@ speed = compile_bench.speed
 example = speed.example
 
 
-def numerics(fp32, bf16, checks: int) -> dict:
-    """bf16 against fp32 on ``checks`` batches, both agents holding fp32's parameters."""
-    bf16.loss.load_state_dict(fp32.loss.state_dict())
-    worst_term, worst_grad = 0.0, 0.0
-    for i in range(checks):
-        batch = fp32.rb.sample()
-        t_f, g_f = compile_bench.grads(fp32, fp32._loss_terms, batch, seed=i)
-        t_b, g_b = compile_bench.grads(bf16, bf16._loss_terms, batch, seed=i)
-        worst_term = max(worst_term, ((t_f - t_b).abs() / t_f.abs().clamp_min(1e-6)).max().item())
-        flat_f = torch.cat([g.flatten() for g in g_f])
-        flat_b = torch.cat([g.flatten() for g in g_b])
-        worst_grad = max(worst_grad, ((flat_f - flat_b).norm() / flat_f.norm()).item())
-    return {"checks": checks, "max_rel_diff_loss_terms": worst_term,
-            "max_rel_diff_grad_norm": worst_grad}  # fmt: skip
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n-objects", type=int, default=3)
@@ -87,7 +71,9 @@ def main() -> None:
         for agent in (fp32, bf16):
             agent.update(3)  # compiles for this batch size
         row = {"batch_size": batch_size, "compiled": not args.eager}
-        row.update(numerics(fp32, bf16, args.checks))
+        bf16.loss.load_state_dict(fp32.loss.state_dict())  # the same parameters
+        pairs = ((fp32, fp32._loss_terms), (bf16, bf16._loss_terms))
+        row.update(compile_bench.numerics(*pairs, args.checks))
         rounds = []
         for _ in range(args.rounds):
             fp32_ms = speed.timed(partial(fp32.update, 1), args.repeats)

@@ -57,12 +57,14 @@ def grads(agent, fn, batch, seed: int) -> tuple[torch.Tensor, list[torch.Tensor]
     return terms, out
 
 
-def numerics(agent, compiled, checks: int) -> dict:
+def numerics(reference, other, checks: int) -> dict:
+    """``other`` against ``reference`` on ``checks`` batches of the reference's buffer; each is
+    an ``(agent, loss_fn)`` pair (the same agent twice for eager against compiled)."""
     worst_abs, worst_rel, worst_term = 0.0, 0.0, 0.0
     for i in range(checks):
-        batch = agent.rb.sample()
-        t_e, g_e = grads(agent, agent.loss_terms, batch, seed=i)
-        t_c, g_c = grads(agent, compiled, batch, seed=i)
+        batch = reference[0].rb.sample()
+        t_e, g_e = grads(*reference, batch, seed=i)
+        t_c, g_c = grads(*other, batch, seed=i)
         worst_term = max(worst_term, ((t_e - t_c).abs() / t_e.abs().clamp_min(1e-6)).max().item())
         flat_e = torch.cat([g.flatten() for g in g_e])
         flat_c = torch.cat([g.flatten() for g in g_c])
@@ -106,7 +108,7 @@ def main() -> None:
             update_with(agent, compiled_fn)
         compile_s = time.perf_counter() - t0
         row = {"policy": policy, "batch_size": args.batch_size, "compile_s": round(compile_s, 1)}
-        row.update(numerics(agent, compiled_fn, args.checks))
+        row.update(numerics((agent, agent.loss_terms), (agent, compiled_fn), args.checks))
         rounds = []
         for _ in range(args.rounds):
             eager = speed.timed(partial(update_with, agent, agent.loss_terms), args.repeats)

@@ -813,15 +813,19 @@ def smorl_eval_traces() -> list[str]:
     ]
 
 
+def _later_rounds_mean(row: dict, key: str) -> float:
+    """The mean of ``key`` over a timing row's rounds but the first (it may still compile)."""
+    later = row["rounds"][1:] or row["rounds"]
+    return sum(r[key] for r in later) / len(later)
+
+
 def smorl_compile() -> list[str]:
     data = _load("smorl_update_speed_compile.json")
     if data is None:
         return _missing("smorl_update_speed_compile.json")
     parts = []
     for row in data["results"]:
-        later = row["rounds"][1:] or row["rounds"]
-        eager = sum(r["eager_update_ms"] for r in later) / len(later)
-        compiled = sum(r["compiled_update_ms"] for r in later) / len(later)
+        eager, compiled = (_later_rounds_mean(row, f"{k}_update_ms") for k in ("eager", "compiled"))
         parts.append(
             f"{row['policy']} {eager:.1f} -> {compiled:.1f} ms ({row['speedup']:.2f}x; compiling "
             f"took {row['compile_s']:.0f} s; loss terms within {row['max_rel_diff_loss_terms']:.1e}"
@@ -843,9 +847,7 @@ def smorl_bf16() -> list[str]:
         return _missing("smorl_update_bf16.json")
     parts = []
     for row in data["results"]:
-        later = row["rounds"][1:] or row["rounds"]
-        fp32 = sum(r["fp32_update_ms"] for r in later) / len(later)
-        bf16 = sum(r["bf16_update_ms"] for r in later) / len(later)
+        fp32, bf16 = (_later_rounds_mean(row, f"{k}_update_ms") for k in ("fp32", "bf16"))
         parts.append(
             f"batch {row['batch_size']}: {fp32:.1f} -> {bf16:.1f} ms ({row['speedup']:.2f}x; loss "
             f"terms within {row['max_rel_diff_loss_terms']:.1e} relative, gradients within "
