@@ -29,6 +29,7 @@ START, END = "<!-- results:start -->", "<!-- results:end -->"
 LATER_HOSTS = (
     ("†", "2026-12-20", ("cai_rl_v5", "cai_rl_v6", "smorl_v7", "smorl_v8")),
     ("‡", "2026-12-21", ("cai_rl_v7", "smorl_v9")),
+    ("§", "2026-12-22", ("cai_rl_v8", "smorl_v10")),
 )
 
 
