@@ -146,6 +146,11 @@ class Config:
     """which learned slots are present (goals, sub-goals, attention): objects (the largest mask
     somewhere, not spread like the background) or area (every slot covering 0.2 % of the image,
     the background's and empty slots included; the visual runs before 2026-12-20)"""
+    slot_permanence: int = 0
+    """learned slots: hold a slot that vanished (a puck under the gripper) for up to this many
+    steps (torchrl_oc.transforms.SlotPermanence, matched by what within --alpha); 0: off. Seen
+    from the top the gripper hides the puck it pushes, and eq. 7 then gives r_no_goal on nearly
+    every pushing step (benchmarks/results/slot_matching.json)"""
     policy: str = "attention"
     """attention (SMORL) or flat (SAC + HER on the state vector)"""
     n_objects: int = 3
@@ -321,6 +326,8 @@ def check_config(cfg: Config, parser) -> None:
         parser.error("--policy flat reads the simulator state: use it with --representation gt")
     if cfg.representation == "slots" and not cfg.encoder:
         parser.error("--representation slots needs --encoder PATH (a pre-trained slot model)")
+    if cfg.slot_permanence and cfg.representation != "slots":
+        parser.error("--slot-permanence holds learned slots: use it with --representation slots")
     for name in (
         "steps",
         "num_workers",
@@ -338,6 +345,7 @@ def check_config(cfg: Config, parser) -> None:
         "horizon",
         "learned_queries",
         "chain_subgoals",
+        "slot_permanence",
     ):
         if getattr(cfg, name) < 0:
             parser.error(f"--{name.replace('_', '-')} must be >= 0, got {getattr(cfg, name)}")
@@ -605,6 +613,13 @@ def init_networks(agent: Agent, run_dir: str | Path) -> int:
     return int(state["run"]["env_steps"])
 
 
+def permanence(cfg: Config) -> dict:
+    """The ``make_smorl_env`` options of ``--slot-permanence`` (learned slots only)."""
+    if cfg.representation != "slots" or not cfg.slot_permanence:
+        return {}
+    return {"slot_permanence": cfg.slot_permanence, "permanence_alpha": cfg.alpha}
+
+
 def pretrain_data(cfg: Config) -> dict:
     """Random-action rollouts: slots for the goal density (attention), states for the normalisers."""
     seed = cfg.seed + 17
@@ -615,6 +630,7 @@ def pretrain_data(cfg: Config) -> dict:
             representation=cfg.representation,
             encoder=cfg.encoder or None,
             slot_presence=cfg.slot_presence,
+            **permanence(cfg),
             max_episode_steps=horizon(cfg),
             **env_options(cfg),
             hand_start=cfg.hand_start,
@@ -655,6 +671,7 @@ def train_env_factory(cfg: Config, agent: Agent):
         representation=cfg.representation,
         encoder=cfg.encoder or None,
         slot_presence=cfg.slot_presence,
+        **permanence(cfg),
         max_episode_steps=horizon(cfg),
         **env_options(cfg),
         hand_start=cfg.hand_start,
@@ -703,6 +720,7 @@ class Evaluator:
                 representation=cfg.representation,
                 encoder=cfg.encoder or None,
                 slot_presence=cfg.slot_presence,
+                **permanence(cfg),
                 max_episode_steps=self.max_steps,
                 **env_options(cfg),
             )

@@ -135,6 +135,13 @@ def test_resume_continues_exactly(policy, tmp_path):
     assert evaluations(run_a) == evaluations(run_b)
 
 
+def test_slot_permanence_reaches_the_slot_envs():
+    cfg = example.parse_config(["--representation", "slots", "--encoder", "e.pt", "--alpha", "0.3",
+                                "--slot-permanence", "5"])  # fmt: skip
+    assert example.permanence(cfg) == {"slot_permanence": 5, "permanence_alpha": 0.3}
+    assert example.permanence(example.parse_config([])) == {}
+
+
 def test_bad_input_is_refused_before_anything_is_written(tmp_path):
     for argv in (
         ["--policy", "nope"],
@@ -153,6 +160,8 @@ def test_bad_input_is_refused_before_anything_is_written(tmp_path):
         ["--workspace", "huge"],
         ["--goal-density", "per-puck"],
         ["--slot-presence", "all"],
+        ["--slot-permanence", "3"],  # ground-truth slots are never occluded
+        ["--slot-permanence", "-1"],
         ["--aggregation", "concat", "--policy", "flat"],
         ["--aggregation", "concat", "--n-objects", "2", "--eval-n-objects", "3"],
     ):
@@ -204,6 +213,9 @@ def test_smoke_run_with_a_slot_encoder(tmp_path):
     assert not logdir.exists()
     summary = example.main([*visual, "--slot-presence", "area"])
     assert summary["env_steps"] == 40
+    held = example.main([*visual[:-1], str(tmp_path / "held"), "--slot-presence", "area",
+                         "--slot-permanence", "3"])  # fmt: skip
+    assert held["env_steps"] == 40
     assert [r["env_steps"] for r in ProgressLog.read(logdir / "progress.csv")] == [40]
     # the replay buffer keeps the slots, not the images and masks (32 GB at the default size)
     stored = {p.name for p in (logdir / "checkpoint" / "replay_buffer").rglob("*")}

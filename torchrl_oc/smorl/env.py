@@ -13,7 +13,7 @@ from torchrl_oc.envs import make_env
 from torchrl_oc.smorl.goal_sampler import SMORLGoalSampler
 from torchrl_oc.smorl.goal_space import GoalSpaceDensity
 from torchrl_oc.smorl.matching_reward import MatchingReward
-from torchrl_oc.transforms import GroundTruthSlots
+from torchrl_oc.transforms import GroundTruthSlots, SlotPermanence
 
 __all__ = ["SLOT_PRESENCE", "make_slot_transform", "make_smorl_env"]
 
@@ -82,6 +82,8 @@ def make_smorl_env(
     encoder: str | Path | None = None,
     slot_presence: Literal["objects", "area"] = "objects",
     max_episode_steps: int | None = None,
+    slot_permanence: int = 0,
+    permanence_alpha: float = 0.3,
     density: GoalSpaceDensity | None = None,
     reward: MatchingReward | None = None,
     generator: torch.Generator | None = None,
@@ -105,6 +107,9 @@ def make_smorl_env(
             unless ``env_kwargs`` set them).
         slot_presence: which learned slots are ``present`` (:data:`SLOT_PRESENCE`).
         max_episode_steps (int, optional): the env's horizon (training: one sub-goal, H).
+        slot_permanence (int): with learned slots, hold a slot that vanished (e.g. a puck
+            under the gripper) for up to this many steps (:class:`SlotPermanence`, matched by
+            ``what`` within ``permanence_alpha``); 0 (default) leaves the slots as encoded.
         density, reward, generator: of :class:`SMORLGoalSampler`.
         **env_kwargs: other ``MultiObjectRearrange`` options.
 
@@ -143,6 +148,8 @@ def make_smorl_env(
         **env_kwargs,
     )
     transforms = [slots]
+    if slot_permanence and representation == "slots":
+        transforms.append(SlotPermanence(alpha=permanence_alpha, max_age=slot_permanence))
     if density is not None:
         transforms.append(SMORLGoalSampler(density, reward=reward, generator=generator))
     return TransformedEnv(base, Compose(*transforms))

@@ -7,5 +7,13 @@ from torchrl_oc.transforms.slot_encoder import (
     slot_what,
     slot_where,
 )
+from torchrl_oc.transforms.slot_permanence import SlotPermanence
 
-__all__ = ["GroundTruthSlots", "SlotEncoderTransform", "slot_spread", "slot_what", "slot_where"]
+__all__ = [
+    "GroundTruthSlots",
+    "SlotEncoderTransform",
+    "SlotPermanence",
+    "slot_spread",
+    "slot_what",
+    "slot_where",
+]
