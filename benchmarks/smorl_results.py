@@ -20,7 +20,9 @@ than the mode's default, ``_concat`` for the no-attention ablation (``--aggregat
 the runs made since MultiObjectRearrange sets pucks squeezed into a rim back (``--rim-clamp``, the
 default since 2026-12-21), ``_objects`` for visual
 runs with ``--slot-presence objects`` (the visual runs before the option counted every slot as
-present: ``area``), ``_perobject`` for ``--goal-density per_object``, ``_chain`` (``_chain<k>``) for
+present: ``area``), ``_perobject`` for ``--goal-density per_object``, ``_hold<n>`` for
+``--slot-permanence n``, ``_scalornet`` for the authors' SCALOR network and SAC settings
+(:data:`SCALOR_NETWORK`), ``_chain`` (``_chain<k>``) for
 ``--chain-subgoals 0`` (``k``), ``_b<n>`` for a batch size other than 256, ``_init`` for a run
 started from another run's networks (``--init-from``), ``_bf16`` for ``--bf16``,
 ``_<k>k`` for a budget other than the first runs' 30,000 env steps, and ``_eval<m>obj`` when it
@@ -66,6 +68,27 @@ def slot_presence(config: dict) -> str | None:
     return config.get("slot_presence", "area")
 
 
+#: The authors' network and SAC settings for SCALOR slots, 2 objects (martius-lab/SMORL
+#: ``rlkit/settings/smorl/scalor_rearrange_2_object.py``): one attention head of size 32 plus 3
+#: input-independent queries, policy MLP 3 x 128, discount 0.925, learning rate 5e-4.
+SCALOR_NETWORK = {
+    "num_heads": 1,
+    "head_dim": 32,
+    "learned_queries": 3,
+    "policy_depth": 3,
+    "gamma": 0.925,
+    "lr": 0.0005,
+}
+
+
+def scalor_network(config: dict) -> bool:
+    """Whether a run used :data:`SCALOR_NETWORK` (the runs before 2026-12-22 did not)."""
+    return all(
+        key in config and float(config[key]) == float(value)
+        for key, value in SCALOR_NETWORK.items()
+    )
+
+
 def run_name(config: dict) -> str:
     name = f"{config['representation']}_{config['policy']}_{config['n_objects']}obj"
     if int(config.get("horizon", 0)):  # a sub-goal horizon other than the mode's default
@@ -82,6 +105,10 @@ def run_name(config: dict) -> str:
         name += f"_{slot_presence(config)}"
     if config.get("goal_density", "pooled") != "pooled":
         name += "_perobject"
+    if int(config.get("slot_permanence", 0)):  # occluded slots held (SlotPermanence)
+        name += f"_hold{int(config['slot_permanence'])}"
+    if scalor_network(config):
+        name += "_scalornet"
     chain = int(config.get("chain_subgoals", 1))
     if chain != 1:  # training sub-goals per physical reset; 0: 2N - 1
         name += "_chain" if chain == 0 else f"_chain{chain}"
@@ -130,6 +157,8 @@ def summarize(run_dir: Path) -> dict:
         "rim_clamp": str(config.get("rim_clamp", False)) == "True",
         "slot_presence": slot_presence(config),
         "goal_density": config.get("goal_density", "pooled"),
+        "slot_permanence": int(config.get("slot_permanence", 0)),
+        "scalor_network": scalor_network(config),
         "init_from": config.get("init_from") or None,
         "bf16": str(config.get("bf16", False)) == "True",
         "compiled": config.get("compile", "False") == "True",
