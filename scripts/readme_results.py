@@ -864,6 +864,44 @@ def smorl_bf16() -> list[str]:
     ]
 
 
+def slot_matching() -> list[str]:
+    """Eq. 7's match of a puck's learned slot against the gripper's distance to the puck."""
+    plain, held = _load("slot_matching.json"), _load("slot_matching_permanence.json")
+    if plain is None:
+        return _missing("slot_matching.json")
+    runs = [("as encoded", plain)] + ([] if held is None else [("SlotPermanence", held)])
+    lines = [
+        "**Occlusion and the matching reward** (visual SMORL: a puck goal is rewarded only while "
+        "a present slot matches the goal puck's `what`; scripted pushes into a puck, "
+        f"{plain['episodes']} episodes of {plain['steps']} steps, 2 pucks, the committed encoder, "
+        f"`--slot-presence objects`, alpha {plain['alpha']:g}; share of (frame, puck) pairs "
+        "matched, by the gripper's xy distance to the puck), "
+        + ", ".join(f"`{d['command']}`" for _, d in runs)
+        + ":",
+        "",
+        "| gripper-puck distance (m) | pairs | puck pixels in view (median) | "
+        + " | ".join(f"matched, {name}" for name, _ in runs)
+        + " |",
+        "|---|---|---|" + "---|" * len(runs),
+    ]
+    for i, band in enumerate(plain["bands"]):
+        lo, hi = band["band_m"]
+        span = f">= {lo:g}" if hi == float("inf") else f"{lo:g}-{hi:g}"
+        lines.append(
+            f"| {span} | {band['n']} | {band['puck_pixels_visible_median']:g} | "
+            + " | ".join(f"{d['bands'][i]['matched']:.2f}" for _, d in runs)
+            + " |"
+        )
+    lines += [
+        "",
+        "Seen from the top, the gripper hides the puck it pushes, so without help eq. 7 gives "
+        "`r_no_goal` (its worst reward) on most pushing steps; `SlotPermanence` (`--slot-"
+        "permanence`) holds the vanished slot as it last was.",
+        "",
+    ]
+    return lines
+
+
 def _other_visual_runs(runs: list[dict], shown: dict) -> str:
     """`` Other visual 2-object runs: name (env steps) last ratio (best ...); ...`` or ``""``."""
     others = [
@@ -910,6 +948,7 @@ def render() -> str:
         cai_episode_cost_score_bf16,
         object_discovery,
         smorl,
+        slot_matching,
         smorl_final_evals,
         smorl_eval_traces,
         smorl_compile,
