@@ -114,16 +114,18 @@ class SlotPermanence(Transform):
         free_1h = (free_rank.unsqueeze(-1) == ranks).float()  # [*B, K_cur, R]
         source = free_1h @ lost_1h.transpose(-1, -2)  # [*B, K_cur, K_prev], one-hot rows
         held = source.sum(-1) > 0
+        index = source.argmax(-1)  # [*B, K_cur]: the prev slot each held position copies
+        nb = len(prev.shape) - 1
         for key in prev.keys(include_nested=False):
             if key in (self.age_key, "present") or key not in cur.keys():
                 continue
             old, new = prev[key], cur[key]
-            flat = old.reshape(*old.shape[: len(prev.shape)], -1).to(source.dtype)
-            moved = (source @ flat).reshape(new.shape).to(new.dtype)
+            idx = index.reshape(*index.shape, *([1] * (old.dim() - nb - 1)))
+            moved = old.gather(nb, idx.expand(*index.shape, *old.shape[nb + 1 :]))
             mask = held.reshape(*held.shape, *([1] * (new.dim() - held.dim())))
-            cur.set(key, torch.where(mask, moved, new))
+            cur.set(key, torch.where(mask, moved.to(new.dtype), new))
         cur.set("present", cur["present"] | held.to(cur["present"].dtype))
-        age = (source @ (age_prev + 1).unsqueeze(-1).to(source.dtype)).squeeze(-1).long()
+        age = (age_prev + 1).gather(nb, index)
         cur.set(self.age_key, torch.where(held, age, torch.zeros_like(age)))
         return cur
 
