@@ -655,18 +655,36 @@ def smorl() -> list[str]:
     host = _host_note({_host_mark(run["command"]).strip() for run in runs})
     if host:
         lines += [host.strip(), ""]
-    visual = _longest_run(runs, representation="slots", policy="attention", n_objects=2)
+    visual = _longest_run(
+        runs,
+        representation="slots",
+        policy="attention",
+        n_objects=2,
+        rim_clamp=True,
+        slot_permanence=20,
+        scalor_network=True,
+    ) or _longest_run(runs, representation="slots", policy="attention", n_objects=2)
     if visual is not None:
         state = (
             f"{visual['env_steps']:,} of {visual['target_env_steps']:,} env steps, partial"
             if visual["partial"]
             else f"{visual['env_steps']:,} env steps"
         )
+        ood = _load(f"smorl/{visual['name']}/seed{visual['seed']}/ood.json") or {}
+        larger = ood.get("results", {}).get("2")
         lines += [
             f"Target: visual SMORL on 2 objects clearly below passive: {visual['name']} "
             f"(the committed slot encoder; {state}) ends at "
             f"{visual['last_ratio_to_passive']:.2f} of passive, best "
-            f"{min(r for _, r in visual['ratio_to_passive_per_eval']):.2f}."
+            f"{min(r for _, r in visual['ratio_to_passive_per_eval']):.2f}"
+            + (
+                ""
+                if larger is None
+                else f"; evaluation episodes of its checkpoint at {ood['checkpoint_env_steps']:,} "
+                f"env steps, ratio ± standard error (success, episodes): "
+                f"{_ratio_with_error(larger)}"
+            )
+            + "."
             + _other_visual_runs(runs, visual),
             "",
         ]
