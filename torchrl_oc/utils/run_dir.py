@@ -8,16 +8,17 @@ but the options that may change between a run and its resumption.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import shutil
 import sys
-from collections.abc import Callable, Collection, Mapping
+from collections.abc import Collection, Mapping
 from pathlib import Path
 from typing import Any
 
 import torch
+
+from torchrl_oc.utils.cli import parse_dataclass
 
 __all__ = [
     "atomic_save",
@@ -28,48 +29,11 @@ __all__ = [
     "save_checkpoint",
 ]
 
-_TYPES = {"int": int, "float": float, "str": str, "Path": Path}
-
 
 def _flag_and_kind(field: dataclasses.Field) -> tuple[str, str]:
     """``("--field-name", "int")`` for a dataclass field (its type's name)."""
-    kind = field.type if isinstance(field.type, str) else field.type.__name__
+    kind = field.type if isinstance(field.type, str) else getattr(field.type, "__name__", "")
     return f"--{field.name.replace('_', '-')}", kind
-
-
-def parse_dataclass(
-    config_cls: type,
-    argv: list[str] | None = None,
-    *,
-    description: str | None = None,
-    check: Callable[[Any, argparse.ArgumentParser], None] | None = None,
-):
-    """Build ``config_cls`` from the command line: one ``--flag`` per field.
-
-    ``bool`` fields become ``--flag / --no-flag``; ``int``, ``float``, ``str`` and ``Path``
-    fields take a value. ``check(cfg, parser)`` may call ``parser.error`` for bad values
-    (argparse exits with status 2 and the message).
-
-    Examples:
-        >>> import dataclasses
-        >>> @dataclasses.dataclass
-        ... class Cfg:
-        ...     steps: int = 10
-        ...     progress: bool = True
-        >>> parse_dataclass(Cfg, ["--steps", "3", "--no-progress"])
-        Cfg(steps=3, progress=False)
-    """
-    parser = argparse.ArgumentParser(description=description)
-    for field in dataclasses.fields(config_cls):
-        flag, kind = _flag_and_kind(field)
-        if kind == "bool":
-            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=field.default)
-        else:
-            parser.add_argument(flag, type=_TYPES[kind], default=field.default)
-    cfg = config_cls(**vars(parser.parse_args(argv)))
-    if check is not None:
-        check(cfg, parser)
-    return cfg
 
 
 def saved_config_argv(config_cls: type, saved: Mapping[str, str]) -> list[str]:

@@ -1,0 +1,147 @@
+"""Command lines of the example scripts, built from their config dataclasses (with tyro).
+
+One ``--flag`` per dataclass field; ``--help`` prints each field's docstring, its default and its
+choices (a ``typing.Literal`` field). ``bool`` fields become ``--flag / --no-flag``. A
+``--preset NAME`` first replaces the defaults by a named preset's values; flags given after it
+(or before it) override those. Presets are data: a JSON file per preset (see
+:func:`load_presets`), whose name is the name of the results folder it reproduces.
+
+Examples:
+    >>> import dataclasses
+    >>> @dataclasses.dataclass
+    ... class Cfg:
+    ...     steps: int = 10
+    ...     '''training steps'''
+    ...     progress: bool = True
+    ...     '''show a progress bar'''
+    >>> parse_dataclass(Cfg, ["--steps", "3", "--no-progress"])
+    Cfg(steps=3, progress=False)
+    >>> presets = {"short": {"description": "a quick run", "config": {"steps": 2}}}
+    >>> parse_dataclass(Cfg, ["--preset", "short"], presets=presets)
+    Cfg(steps=2, progress=True)
+    >>> parse_dataclass(Cfg, ["--preset", "short", "--steps", "5"], presets=presets)
+    Cfg(steps=5, progress=True)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+__all__ = ["load_presets", "parse_dataclass", "preset_argv", "split_preset"]
+
+
+class _ParserShim:
+    """What ``check(cfg, parser)`` callbacks use of an argparse parser: ``error(message)``."""
+
+    def __init__(self, prog: str) -> None:
+        self.prog = prog
+
+    def error(self, message: str):
+        sys.stderr.write(f"usage: {self.prog} [-h] [OPTIONS]\n{self.prog}: error: {message}\n")
+        raise SystemExit(2)
+
+
+def load_presets(directory: str | Path) -> dict[str, dict[str, Any]]:
+    """Read every ``NAME.json`` in ``directory`` as the preset ``NAME``.
+
+    Each file holds ``{"description": "...", "config": {field: value, ...}}``.
+
+    Examples:
+        >>> import json, tempfile
+        >>> folder = Path(tempfile.mkdtemp())
+        >>> _ = (folder / "short.json").write_text(json.dumps({"description": "d", "config": {"steps": 2}}))
+        >>> load_presets(folder)["short"]["config"]
+        {'steps': 2}
+    """
+    presets = {}
+    for path in sorted(Path(directory).glob("*.json")):
+        data = json.loads(path.read_text())
+        if not isinstance(data, dict) or not isinstance(data.get("config"), dict):
+            raise ValueError(
+                f"preset file {path} must hold {{'description': str, 'config': {{field: value}}}}"
+            )
+        presets[path.stem] = data
+    return presets
+
+
+def split_preset(argv: list[str]) -> tuple[str | None, list[str]]:
+    """Take ``--preset NAME`` (or ``--preset=NAME``) out of ``argv``: ``(NAME or None, rest)``.
+
+    Examples:
+        >>> split_preset(["--seed", "1", "--preset", "all", "--resume"])
+        ('all', ['--seed', '1', '--resume'])
+    """
+    name, rest, i = None, [], 0
+    while i < len(argv):
+        arg = argv[i]
+        if arg == "--preset":
+            if i + 1 >= len(argv):
+                raise SystemExit("--preset needs a NAME")
+            name, i = argv[i + 1], i + 2
+            continue
+        if arg.startswith("--preset="):
+            name = arg.split("=", 1)[1]
+        else:
+            rest.append(arg)
+        i += 1
+    return name, rest
+
+
+def preset_argv(preset: Mapping[str, Any]) -> list[str]:
+    """The flags that a preset's ``config`` stands for (for ``command.txt`` and docs).
+
+    Examples:
+        >>> preset_argv({"config": {"cai_multiplier": 0.25, "progress": False}})
+        ['--cai-multiplier', '0.25', '--no-progress']
+    """
+    argv = []
+    for key, value in preset["config"].items():
+        flag = "--" + key.replace("_", "-")
+        if isinstance(value, bool):
+            argv.append(flag if value else "--no-" + flag[2:])
+        else:
+            argv += [flag, str(value)]
+    return argv
+
+
+def parse_dataclass(
+    config_cls: type,
+    argv: list[str] | None = None,
+    *,
+    description: str | None = None,
+    check: Callable[[Any, Any], None] | None = None,
+    presets: Mapping[str, Mapping[str, Any]] | None = None,
+):
+    """Build ``config_cls`` from the command line (tyro), with an optional ``--preset NAME``.
+
+    ``check(cfg, parser)`` may call ``parser.error(message)`` for bad values: the message is
+    printed and the process exits with status 2, as argparse does.
+    """
+    import tyro
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    prog = Path(sys.argv[0]).name or "script"
+    name, argv = split_preset(argv)
+    default = None
+    presets = presets or {}
+    if name is not None:
+        if name not in presets:
+            known = ", ".join(sorted(presets)) or "none"
+            _ParserShim(prog).error(f"unknown --preset {name!r}; known presets: {known}")
+        fields = {f.name for f in dataclasses.fields(config_cls)}
+        unknown = set(presets[name]["config"]) - fields
+        if unknown:
+            raise ValueError(f"preset {name!r} sets unknown options {sorted(unknown)}")
+        default = config_cls(**presets[name]["config"])
+    if presets and description is not None and "--preset" not in description:
+        lines = [f"  {k}: {v.get('description', '')}" for k, v in sorted(presets.items())]
+        description = description + "\n\n--preset NAME (flags override it):\n" + "\n".join(lines)
+    cfg = tyro.cli(config_cls, args=argv, default=default, description=description, prog=prog)
+    if check is not None:
+        check(cfg, _ParserShim(prog))
+    return cfg
