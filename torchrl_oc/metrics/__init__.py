@@ -1,4 +1,4 @@
-"""torchrl_oc.metrics: evaluation metrics (influence detection, object discovery)."""
+"""torchrl_oc.metrics: evaluation metrics (influence detection, object discovery, multi-seed statistics)."""
 
 from torchrl_oc.metrics.detection import (
     average_precision,
@@ -10,16 +10,19 @@ from torchrl_oc.metrics.detection import (
 )
 from torchrl_oc.metrics.fg_ari import fg_ari, video_fg_ari
 from torchrl_oc.metrics.mbo import mbo, video_mbo
+from torchrl_oc.metrics.seeds import interval_estimates, seed_statistics
 
 __all__ = [
     "average_precision",
     "best_f1",
     "detection_metrics",
     "fg_ari",
+    "interval_estimates",
     "mbo",
     "precision_recall_curve",
     "roc_auc",
     "roc_curve",
+    "seed_statistics",
     "video_fg_ari",
     "video_mbo",
 ]
