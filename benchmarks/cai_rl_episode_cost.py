@@ -74,7 +74,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results" / "cai_rl_episode_cost.json"
 RELEASE = [
-    "--env", "FetchPickAndPlace", "--seed", "0", "--cai-multiplier", "2", "--no-cai-bf16",
+    "--env", "FetchPickAndPlace", "--seed", "0", "--cai-multiplier", "2", "--cai-precision", "fp32",
     "--cai-variance-head", "spectral", "--target-update", "update", "--eval-episodes", "50",
     "--checkpoint-every", "100", "--no-progress",
 ]  # fmt: skip

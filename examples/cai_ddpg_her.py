@@ -40,6 +40,7 @@ import json
 import math
 import time
 from pathlib import Path
+from typing import Literal
 
 import torch
 from tensordict.nn import TensorDictModule
@@ -62,6 +63,7 @@ from torchrl_oc.modules import GaussianTransitionModel, GoalConditionedMLP, Runn
 from torchrl_oc.objectives import FlatSoftUpdate, GoalDDPGLoss, TransitionModelLoss
 from torchrl_oc.utils import ProgressLog, evaluate_goal_policy
 from torchrl_oc.utils.plot import plot_runs
+from torchrl_oc.utils.precision import resolve_precision
 from torchrl_oc.utils.run_dir import (
     load_checkpoint,
     parse_dataclass,
@@ -141,13 +143,12 @@ class Config:
     """model steps per transition at the first training call"""
     cai_train_every: int = 100
     """episodes between CAI model trainings (steps scale with it)"""
-    cai_bf16: bool = True
-    """train and score the CAI model under bf16 autocast"""
-    cai_score_bf16: bool = False
-    """score under bf16 autocast even when training in fp32 (--no-cai-bf16). With the spectral
-    head, fp32 training is faster than bf16, while bf16 scoring rescored the buffer 1.7x as fast
-    in a CAI-all run (4,380 against 2,588 states/s, seeds 4 and 2 on one host) with the same
-    detection (AUC 0.985 either way, cai_variance_head.json)"""
+    cai_precision: Literal["auto", "bf16", "fp32"] = "auto"
+    """CAI model training (and, unless --cai-score-precision says otherwise, scoring) precision:
+    auto = bf16 autocast only where the host has native bf16 (AMX / AVX512-BF16), else fp32"""
+    cai_score_precision: Literal["auto", "bf16", "fp32"] = "auto"
+    """CAI scoring precision (buffer rescoring and exploration candidates); auto = the training
+    precision where that is bf16, else bf16 only where the host has native bf16"""
     cai_variance_head: str = "spectral"
     """CAI model variance head: spectral (the authors' release) or shared"""
     max_episode_steps: int = 50
@@ -176,6 +177,14 @@ def check_config(cfg: Config, parser: argparse.ArgumentParser) -> None:
     for name in ("episodes", "num_workers", "eval_episodes", "eval_every", "updates_per_episode"):
         if getattr(cfg, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(cfg, name)}")
+
+
+def cai_precisions(cfg: Config) -> tuple[torch.dtype | None, torch.dtype | None]:
+    """The autocast dtypes (None = fp32) of CAI model training and of CAI scoring."""
+    train = resolve_precision(cfg.cai_precision, option="cai-precision")
+    if cfg.cai_score_precision == "auto" and train is not None:
+        return train, train
+    return train, resolve_precision(cfg.cai_score_precision, option="cai-score-precision")
 
 
 def env_factory(cfg: Config):
@@ -258,8 +267,7 @@ class Agent:
             model = GaussianTransitionModel(
                 obs_dim, act_dim, goal_dim, variance_head=cfg.cai_variance_head
             )
-            bf16 = torch.bfloat16 if cfg.cai_bf16 else None
-            score_dtype = torch.bfloat16 if cfg.cai_bf16 or cfg.cai_score_bf16 else None
+            bf16, score_dtype = cai_precisions(cfg)
             scorer = CAIScorer(
                 model,
                 act_spec,

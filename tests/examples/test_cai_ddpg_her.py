@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import sys
+import warnings
 from pathlib import Path
 
 import pytest
@@ -141,23 +142,52 @@ def test_target_update_timing(target_update, tmp_path):
     assert torch.allclose(target_after, once) == (target_update == "episode")
 
 
+@pytest.mark.parametrize("native_bf16", [False, True])
 @pytest.mark.parametrize(
     "flags, train, score",
     [
-        ([], torch.bfloat16, torch.bfloat16),
-        (["--no-cai-bf16"], None, None),
-        (["--no-cai-bf16", "--cai-score-bf16"], None, torch.bfloat16),
+        ([], "auto", "auto"),
+        (["--cai-precision", "fp32"], None, "auto"),
+        (["--cai-precision", "fp32", "--cai-score-precision", "bf16"], None, torch.bfloat16),
+        (["--cai-precision", "bf16"], torch.bfloat16, torch.bfloat16),
+        (["--cai-precision", "bf16", "--cai-score-precision", "fp32"], torch.bfloat16, None),
     ],
 )
-def test_training_and_scoring_precision(flags, train, score, tmp_path):
-    """--cai-score-bf16 scores (buffer and exploration candidates) in bf16, trains in fp32."""
+def test_training_and_scoring_precision(native_bf16, flags, train, score, tmp_path, monkeypatch):
+    """auto is bf16 only where torch reports native bf16; explicit choices are honoured."""
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: native_bf16)
+    auto = torch.bfloat16 if native_bf16 else None
+    train, score = (auto if x == "auto" else x for x in (train, score))
     cfg = example.parse_config([*SMALL, "--variant", "all", *flags, "--logdir", str(tmp_path)])
     env = example.make_env(cfg.env)
-    agent = example.Agent(cfg, env)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # explicit bf16 on a host without it
+        agent = example.Agent(cfg, env)
     env.close()
     assert agent.cai.autocast_dtype == train
     assert agent.cai.scorer.autocast_dtype == score
     assert agent.policy.scorer.autocast_dtype == score
+
+
+def test_bad_precision_is_refused():
+    for flag in ("--cai-precision", "--cai-score-precision"):
+        with pytest.raises(SystemExit):
+            example.parse_config([flag, "fp16"])
+
+
+def test_a_run_saved_with_the_old_bf16_flags_resumes(tmp_path):
+    """config.json of runs before --cai-precision holds cai_bf16 / cai_score_bf16: ignored."""
+    logdir = tmp_path / "old"
+    args = [*SMALL, "--variant", "her", "--eval-every", "4", "--checkpoint-every", "4"]
+    example.main([*args, "--episodes", "4", "--logdir", str(logdir)])
+    saved = json.loads((logdir / "config.json").read_text())
+    for key in ("cai_precision", "cai_score_precision"):
+        saved.pop(key)
+    saved.update(cai_bf16="False", cai_score_bf16="False")
+    (logdir / "config.json").write_text(json.dumps(saved))
+    summary = example.main([*args, "--episodes", "8", "--logdir", str(logdir), "--resume"])
+    assert summary["episodes"] == 8
+    assert json.loads((logdir / "config.json").read_text())["cai_precision"] == "auto"
 
 
 def test_results_collector_counts_a_float32_rate_as_reaching_its_level():
