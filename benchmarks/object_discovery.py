@@ -72,10 +72,7 @@ from tensordict import TensorDict
 
 from torchrl_oc.metrics import fg_ari, mbo, video_fg_ari, video_mbo
 from torchrl_oc.modules import load_slot_model
-from torchrl_oc.transforms import SlotEncoderTransform, slot_what, slot_where
-from torchrl_oc.utils import ProgressLog
-from torchrl_oc.utils.slot_data import collect_slot_frames, frames_to_float
-from torchrl_oc.utils.slot_training import (
+from torchrl_oc.slot_training import (
     SlotTrainConfig,
     background_image,
     prepare_training_data,
@@ -83,6 +80,9 @@ from torchrl_oc.utils.slot_training import (
     slot_masks,
     train_loss,
 )
+from torchrl_oc.transforms import SlotEncoderTransform, slot_what, slot_where
+from torchrl_oc.utils import ProgressLog
+from torchrl_oc.utils.slot_data import collect_slot_frames, frames_to_float
 
 RESULTS = Path(__file__).resolve().parent / "results"
 TARGETS = {

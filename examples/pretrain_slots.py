@@ -58,14 +58,7 @@ import torch
 from tqdm.auto import tqdm
 
 from torchrl_oc.modules import save_slot_model
-from torchrl_oc.utils import ProgressLog
-from torchrl_oc.utils.run_dir import atomic_save
-from torchrl_oc.utils.slot_data import (
-    collect_slot_frames,
-    load_slot_frames,
-    save_slot_frames,
-)
-from torchrl_oc.utils.slot_training import (
+from torchrl_oc.slot_training import (
     SlotTrainConfig,
     background_image,
     build_slot_model,
@@ -77,6 +70,14 @@ from torchrl_oc.utils.slot_training import (
     sample_batch,
     save_slot_figure,
     train_loss,
+)
+from torchrl_oc.utils import ProgressLog
+from torchrl_oc.utils.precision import PRECISIONS, resolve_precision
+from torchrl_oc.utils.run_dir import atomic_save
+from torchrl_oc.utils.slot_data import (
+    collect_slot_frames,
+    load_slot_frames,
+    save_slot_frames,
 )
 
 COLUMNS = (
@@ -140,6 +141,10 @@ def parse_args(argv=None) -> argparse.Namespace:
             p.add_argument(flag, action=argparse.BooleanOptionalAction, default=value)
         elif isinstance(value, tuple):
             p.add_argument(flag, type=int, nargs="+", default=list(value))
+        elif f.name == "precision":
+            p.add_argument(
+                flag, choices=PRECISIONS, default=value, help="autocast: auto / bf16 / fp32"
+            )
         else:
             p.add_argument(flag, type=type(value), default=value)
     return p.parse_args(argv)
@@ -188,7 +193,11 @@ def main(argv=None) -> dict:
         if stored is None:
             raise FileNotFoundError(f"--resume: no checkpoint at {ckpt_path}.")
         ckpt = torch.load(stored, weights_only=False)
-        changed = {k for k, v in ckpt["args"].items() if k not in RESUMABLE and run_args[k] != v}
+        changed = {
+            k
+            for k, v in ckpt["args"].items()
+            if k not in RESUMABLE and run_args.get(k, KeyError) != v
+        }
         if changed:
             raise ValueError(
                 f"--resume with options that differ from the run's: {sorted(changed)}; only "
@@ -249,6 +258,7 @@ def main(argv=None) -> dict:
             ckpt_path,
         )
 
+    dtype = resolve_precision(cfg.precision)  # None: fp32
     bar = tqdm(total=cfg.total_steps, initial=step, disable=not args.progress, desc="slots")
     losses, t_block, n_block = [], time.perf_counter(), 0
     model.train()
@@ -256,7 +266,7 @@ def main(argv=None) -> dict:
     while step < stop:
         t0 = time.perf_counter()
         batch = sample_batch(data, cfg, gen)  # frames (the video model: clips)
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
+        with torch.autocast("cpu", dtype=dtype or torch.bfloat16, enabled=dtype is not None):
             loss = train_loss(model, batch, background, cfg, gen)
         optim.zero_grad(set_to_none=True)
         loss.backward()

@@ -15,10 +15,11 @@ import pytest
 import torch
 
 from torchrl_oc.modules import Dinosaur, VideoSlotModel, load_slot_model
+from torchrl_oc.slot_training import slot_masks
 from torchrl_oc.transforms import SlotEncoderTransform
 from torchrl_oc.utils import ProgressLog
+from torchrl_oc.utils.precision import resolve_precision
 from torchrl_oc.utils.slot_data import collect_slot_frames, frames_to_float, save_slot_frames
-from torchrl_oc.utils.slot_training import slot_masks
 
 _PATH = Path(__file__).resolve().parents[2] / "examples" / "pretrain_slots.py"
 _spec = importlib.util.spec_from_file_location("pretrain_slots", _PATH)
@@ -134,6 +135,20 @@ def test_bad_input(frames_dir, tmp_path):
         example.main([*base, "--logdir", str(tmp_path / "run")])
     with pytest.raises(ValueError, match="differ"):
         example.main([*base, "--lr", "5e-3", "--resume", "--logdir", str(tmp_path / "run")])
+    with pytest.raises(SystemExit):  # argparse: --precision takes auto, bf16 or fp32
+        example.main([*base, "--precision", "fp16", "--logdir", str(tmp_path / "f")])
+    assert not (tmp_path / "f").exists()
+
+
+def test_precision_fp32_and_auto_agree_on_this_host(frames_dir, tmp_path):
+    """``auto`` resolves to fp32 where bf16 is emulated: the same run, bit for bit."""
+    base = [*TINY, "--frames", str(frames_dir), "--steps", "2"]
+    a = example.main([*base, "--precision", "fp32", "--logdir", str(tmp_path / "fp32")])
+    b = example.main([*base, "--precision", "auto", "--logdir", str(tmp_path / "auto")])
+    if resolve_precision("auto") is None:
+        assert a["loss"] == b["loss"]
+    cfg = json.loads((tmp_path / "auto" / "config.json").read_text())
+    assert cfg["precision"] == "auto" and "bf16" not in cfg
 
 
 def test_dinosaur_pretrains_its_vit_trains_and_benchmarks(frames_dir, tmp_path):

@@ -12,13 +12,13 @@ from pathlib import Path
 
 import torch
 
-from torchrl_oc.utils.slot_data import frames_to_float, load_slot_frames
-from torchrl_oc.utils.slot_training import (
+from torchrl_oc.slot_training import (
     SlotTrainConfig,
     background_image,
     build_slot_model,
     pixel_loss,
 )
+from torchrl_oc.utils.slot_data import frames_to_float, load_slot_frames
 
 torch.set_num_threads(1)
 tr, _ = load_slot_frames(sys.argv[1])
@@ -33,7 +33,7 @@ for bf16 in (False, True):
         encoder_strides=(1, 1),
         batch_size=16,
         num_slots=8,
-        bf16=bf16,
+        precision="bf16" if bf16 else "fp32",
     )
     torch.manual_seed(0)
     m = build_slot_model(cfg, 64)

@@ -22,7 +22,7 @@ from torchrl_oc.utils import ProgressLog
 KEYS = (
     "model", "decoder", "num_slots", "slot_dim", "hidden", "encoder_strides",
     "encoder_kernel_size", "decoder_hidden", "decoder_layers", "num_iterations", "batch_size",
-    "lr", "warmup_steps", "steps", "sample_pixels", "fg_fraction", "grad_clip", "bf16",
+    "lr", "warmup_steps", "steps", "sample_pixels", "fg_fraction", "grad_clip", "bf16", "precision",
     "camera_zoom", "robot_rgba", "image_size", "slot_init", "seed",
 )  # fmt: skip
 

@@ -1,12 +1,12 @@
-"""Pieces of torchrl_oc.utils.slot_training: MAE pre-training (resume), batches, masks, losses."""
+"""Pieces of torchrl_oc.slot_training: MAE pre-training (resume), batches, masks, losses, precision."""
 
 from __future__ import annotations
 
 import pytest
 import torch
+from tensordict import TensorDict
 
-from torchrl_oc.utils import ProgressLog
-from torchrl_oc.utils.slot_training import (
+from torchrl_oc.slot_training import (
     SlotTrainConfig,
     build_slot_model,
     paint_mean_colour,
@@ -17,6 +17,7 @@ from torchrl_oc.utils.slot_training import (
     slot_masks,
     train_loss,
 )
+from torchrl_oc.utils import ProgressLog
 
 VIT = dict(slot_init="gaussian", num_slots=3, slot_dim=8, patch_size=4, vit_dim=16, vit_heads=2,
            vit_depth=1, decoder_hidden=16, decoder_layers=1, batch_size=4, mae_steps=4,
@@ -130,3 +131,30 @@ def test_a_missing_vit_checkpoint_is_reported(tmp_path):
     cfg = SlotTrainConfig(model="dinosaur", slot_init="gaussian", vit_checkpoint=str(tmp_path))
     with pytest.raises(FileNotFoundError, match="vit_checkpoint"):
         cfg.check()
+
+
+def test_precision_is_checked():
+    with pytest.raises(ValueError, match="auto, bf16, fp32"):
+        SlotTrainConfig(precision="fp16").check()
+    SlotTrainConfig(precision="fp32").check()
+
+
+def test_the_utils_module_is_gone():
+    with pytest.raises(ModuleNotFoundError):
+        __import__("torchrl_oc.utils.slot_training")
+
+
+def test_figure_leaves_the_matplotlib_backend_alone(tmp_path):
+    import matplotlib
+
+    from torchrl_oc.slot_training import save_slot_figure
+
+    backend = matplotlib.get_backend()
+    cfg = SlotTrainConfig(slot_dim=8, hidden=8, num_slots=3)
+    frames = TensorDict(
+        pixels=torch.randint(0, 256, (2, 3, 16, 16, 3), dtype=torch.uint8),
+        segmentation=torch.randint(0, 3, (2, 3, 16, 16)),
+        batch_size=[2, 3],
+    )
+    path = save_slot_figure(tmp_path / "f.png", build_slot_model(cfg, 16), frames, num=2)
+    assert path.stat().st_size > 0 and matplotlib.get_backend() == backend

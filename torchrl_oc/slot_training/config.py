@@ -1,0 +1,216 @@
+"""How a slot model is built and trained: :class:`SlotTrainConfig` and the learning-rate schedule."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Literal
+
+from torchrl_oc.utils.precision import check_precision
+
+__all__ = ["MAE_COLUMNS", "SlotTrainConfig", "lr_factor"]
+
+#: the columns of ``mae_progress.csv`` (:func:`pretrain_mae`)
+MAE_COLUMNS = ("step", "loss", "held_out_loss", "images_per_s", "wall_time_s")
+
+
+@dataclasses.dataclass
+class SlotTrainConfig:
+    """How to build and train a slot model (every field is recorded in the checkpoint)."""
+
+    model: Literal["pixel", "dinosaur", "video"] = "pixel"
+    """``"pixel"``: Slot Attention on CNN features, pixel reconstruction; ``"dinosaur"``:
+    :class:`~torchrl_oc.modules.Dinosaur` on a frozen MAE-pre-trained ViT, feature
+    reconstruction; ``"video"``: :class:`~torchrl_oc.modules.VideoSlotModel` on the same ViT,
+    recurrent over ``clip_length`` consecutive frames, temporal similarity loss plus
+    ``feature_weight`` times feature reconstruction (VideoSAUR)."""
+    num_slots: int = 10
+    """slots; 4 pucks + arm + table + its grey borders need 7 at least (with 8, two pucks of a
+    4-puck scene often share one); Fetch's multi-coloured arm takes more."""
+    slot_dim: int = 32
+    """slot and token size."""
+    hidden: int = 16
+    """encoder channels."""
+    encoder_strides: tuple[int, ...] = (1, 1)
+    """one stride per 3x3 encoder convolution (the feature map is 64 / prod(strides) wide)."""
+    encoder_kernel_size: int = 3
+    """encoder kernel."""
+    decoder: Literal["pixel_mlp", "broadcast8", "mean_colour"] = "mean_colour"
+    """``pixel_mlp``: per-pixel MLP of (slot, position), trainable on sampled pixels;
+    ``broadcast8``: the paper's 8x8 broadcast + transposed convolutions (whole frames only);
+    ``mean_colour``: no decoder, :class:`~torchrl_oc.modules.slot_segmenter.SlotSegmenter`
+    (attention masks painted with each slot's mean colour; whole frames)."""
+    decoder_hidden: int = 32
+    """decoder channels (DINOSAUR: width of its MLP patch decoder)."""
+    decoder_layers: int = 3
+    """decoder hidden layers (DINOSAUR: of its MLP patch decoder)."""
+    num_iterations: int = 3
+    """Slot Attention iterations."""
+    slot_init: str = "learned"
+    """initial slots: ``gaussian`` (sampled, Slot Attention) or ``learned`` (K learned queries,
+    BO-QSA: the grouping then does not depend on a draw)."""
+    batch_size: int = 16
+    """images per step."""
+    lr: float = 1e-3
+    """peak Adam learning rate."""
+    warmup_steps: int = 200
+    """linear warm-up steps."""
+    total_steps: int = 6000
+    """training steps; the learning rate decays with a cosine to 10 % of its peak at the end."""
+    sample_pixels: int = 0
+    """pixels per image in the reconstruction loss (0: the whole frame; > 0 needs pixel_mlp)."""
+    fg_fraction: float = 0.5
+    """share of the sampled pixels drawn in proportion to their distance from the background
+    (whole frames: each pixel's loss weight is ``1 - f + f * d / mean(d)``, d that distance)."""
+    grad_clip: float = 1.0
+    """gradient-norm clip (0: none)."""
+    precision: Literal["auto", "bf16", "fp32"] = "auto"
+    """autocast of the forward pass (:func:`torchrl_oc.utils.precision.resolve_precision`):
+    ``auto`` is bf16 where the host has native bf16 (AMX / AVX512-BF16), else fp32; ``bf16``
+    forces it (slow where emulated); ``fp32`` never."""
+    seed: int = 0
+    """seed of the model, the batches and the slot noise."""
+    # DINOSAUR: the ViT and its MAE pre-training
+    patch_size: int = 4
+    """ViT patch size (a puck is ~5x5 pixels of a 64x64 frame: 4 gives a 16x16 grid)."""
+    vit_dim: int = 64
+    """ViT token size."""
+    vit_depth: int = 3
+    """ViT blocks."""
+    vit_heads: int = 4
+    """ViT attention heads."""
+    vit_features: Literal["tokens", "keys"] = "tokens"
+    """what DINOSAUR groups and reconstructs: the last block's ``tokens`` or attention ``keys``."""
+    centre_features: bool = False
+    """DINOSAUR / video: the decoder reconstructs each patch's features minus their mean at that
+    patch over the training frames (the static scene taken out, so the slots have to explain
+    what moves and differs; not in the papers); Slot Attention still reads the raw features."""
+    vit_checkpoint: str = ""
+    """a local file of ViT weights of these sizes to use instead of MAE pre-training ("": pre-train
+    one with :func:`pretrain_mae`)."""
+    mae_steps: int = 2000
+    """MAE pre-training steps of the ViT."""
+    mae_batch_size: int = 16
+    """images per MAE step."""
+    mae_lr: float = 1e-3
+    """peak MAE learning rate (the same warm-up and cosine schedule over ``mae_steps``)."""
+    mae_mask_ratio: float = 0.75
+    """share of the patches the MAE masks."""
+    mae_decoder_dim: int = 64
+    """MAE decoder width."""
+    mae_decoder_depth: int = 1
+    """MAE decoder blocks."""
+    # the video model (VideoSAUR)
+    clip_length: int = 4
+    """video: consecutive frames per training clip (the slots carried from frame to frame)."""
+    sim_temperature: float = 0.075
+    """video: temperature of the temporal similarity targets (VideoSAUR's MOVi value)."""
+    feature_weight: float = 0.1
+    """video: weight of the feature reconstruction next to the temporal similarity loss."""
+    mixer_blocks: int = 2
+    """video: transformer blocks of the SlotMixer decoder's allocator."""
+
+    def check(self) -> None:
+        """Raise ``ValueError`` / ``NotImplementedError`` for an unusable config."""
+        if self.model not in ("pixel", "dinosaur", "video"):
+            raise ValueError(f"unknown model {self.model!r}; choose pixel, dinosaur or video.")
+        check_precision(self.precision)
+        if self.slot_init not in ("gaussian", "learned"):
+            raise ValueError(f"unknown slot_init {self.slot_init!r}; choose gaussian or learned.")
+        if self.model in ("dinosaur", "video"):
+            self._check_vit()
+        if self.decoder not in ("pixel_mlp", "broadcast8", "mean_colour"):
+            raise ValueError(
+                f"unknown decoder {self.decoder!r}; choose pixel_mlp, broadcast8 or mean_colour."
+            )
+        for name in (
+            "num_slots",
+            "slot_dim",
+            "hidden",
+            "decoder_hidden",
+            "decoder_layers",
+            "num_iterations",
+            "batch_size",
+            "total_steps",
+        ):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {value!r}.")
+        for name in ("warmup_steps", "sample_pixels"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ValueError(f"{name} must be an int >= 0, got {value!r}.")
+        if not (math.isfinite(self.lr) and self.lr > 0):
+            raise ValueError(f"lr must be a positive number, got {self.lr!r}.")
+        if not 0.0 <= self.fg_fraction <= 1.0:
+            raise ValueError(f"fg_fraction must be in [0, 1], got {self.fg_fraction!r}.")
+        if self.sample_pixels and self.decoder != "pixel_mlp":
+            raise ValueError(
+                "sample_pixels > 0 needs decoder='pixel_mlp' (a convolutional decoder renders "
+                "whole frames); pass sample_pixels=0 for broadcast8 and mean_colour."
+            )
+
+    def _check_vit(self) -> None:
+        if self.slot_init != "gaussian":
+            raise ValueError(
+                f"model={self.model!r} has Gaussian initial slots only (Dinosaur.build, "
+                "VideoSlotModel.build); pass slot_init='gaussian' (--slot-init gaussian)."
+            )
+        if self.sample_pixels:
+            raise ValueError(
+                f"model={self.model!r} reconstructs every patch; pass sample_pixels=0."
+            )
+        if self.model == "video":
+            for name, low in (("clip_length", 2), ("mixer_blocks", 1)):
+                value = getattr(self, name)
+                if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                    raise ValueError(f"{name} must be an int >= {low}, got {value!r}.")
+            if self.slot_dim % 4:
+                raise ValueError(
+                    f"model='video' needs slot_dim divisible by 4 (heads), got {self.slot_dim}."
+                )
+            if not self.sim_temperature > 0 or not self.feature_weight >= 0:
+                raise ValueError("sim_temperature must be > 0 and feature_weight >= 0.")
+        if self.vit_features not in ("tokens", "keys"):
+            raise ValueError(f"vit_features must be 'tokens' or 'keys', got {self.vit_features!r}.")
+        for name in (
+            "patch_size",
+            "vit_dim",
+            "vit_depth",
+            "vit_heads",
+            "mae_batch_size",
+            "mae_decoder_dim",
+            "mae_decoder_depth",
+        ):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {value!r}.")
+        if self.vit_dim % self.vit_heads:
+            raise ValueError(
+                f"vit_dim={self.vit_dim} must be divisible by vit_heads={self.vit_heads}."
+            )
+        if not self.vit_checkpoint and (
+            isinstance(self.mae_steps, bool)
+            or not isinstance(self.mae_steps, int)
+            or self.mae_steps < 1
+        ):
+            raise ValueError(f"mae_steps must be an int >= 1, got {self.mae_steps!r}.")
+        if not (math.isfinite(self.mae_lr) and self.mae_lr > 0):
+            raise ValueError(f"mae_lr must be a positive number, got {self.mae_lr!r}.")
+        if not 0.0 < self.mae_mask_ratio < 1.0:
+            raise ValueError(f"mae_mask_ratio must be in (0, 1), got {self.mae_mask_ratio!r}.")
+        if self.vit_checkpoint and not Path(self.vit_checkpoint).expanduser().is_file():
+            raise FileNotFoundError(f"vit_checkpoint: no file at {self.vit_checkpoint}.")
+
+
+def lr_factor(step: int, cfg: SlotTrainConfig, *, mae: bool = False) -> float:
+    """Linear warm-up over ``warmup_steps``, then a cosine from 1 to 0.1 at ``total_steps``
+    (``mae=True``: at ``mae_steps``, the warm-up capped at a tenth of them)."""
+    total = cfg.mae_steps if mae else cfg.total_steps
+    warmup = min(cfg.warmup_steps, total // 10) if mae else cfg.warmup_steps
+    if step < warmup:
+        return (step + 1) / warmup
+    span = max(total - warmup, 1)
+    progress = min((step - warmup) / span, 1.0)
+    return 0.1 + 0.45 * (1.0 + math.cos(math.pi * progress))
