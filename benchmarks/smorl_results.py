@@ -81,6 +81,15 @@ SCALOR_NETWORK = {
 }
 
 
+def uses_bf16(config: dict) -> bool:
+    """Whether a run's SAC loss ran under bf16 autocast: ``--bf16`` (the runs before
+    ``--precision``), ``--precision bf16``, or ``--precision auto`` on a host with native bf16
+    (the ``precision`` its ``summary.json`` records)."""
+    if str(config.get("bf16", False)) == "True" or config.get("precision") == "bf16":
+        return True
+    return config.get("precision") == "auto" and config.get("_resolved_precision") == "bf16"
+
+
 def scalor_network(config: dict) -> bool:
     """Whether a run used :data:`SCALOR_NETWORK` (the runs before 2026-12-22 did not)."""
     return all(
@@ -116,7 +125,7 @@ def run_name(config: dict) -> str:
         name += f"_b{int(config['batch_size'])}"
     if config.get("init_from"):  # it started from another run's networks
         name += "_init"
-    if str(config.get("bf16", False)) == "True":  # the SAC loss under bf16 autocast
+    if uses_bf16(config):  # the SAC loss under bf16 autocast
         name += "_bf16"
     if int(config["steps"]) != 30000:  # the budget of the first runs
         name += f"_{int(config['steps']) // 1000}k"
@@ -126,9 +135,19 @@ def run_name(config: dict) -> str:
     return name
 
 
+def read_config(run_dir: Path) -> dict:
+    """A run's ``config.json``, with the precision its ``summary.json`` says it ran in."""
+    config = json.loads((run_dir / "config.json").read_text())
+    if (run_dir / "summary.json").exists():
+        resolved = json.loads((run_dir / "summary.json").read_text()).get("precision")
+        if resolved is not None:
+            config["_resolved_precision"] = resolved
+    return config
+
+
 def summarize(run_dir: Path) -> dict:
     rows = ProgressLog.read(run_dir / "progress.csv")
-    config = json.loads((run_dir / "config.json").read_text())
+    config = read_config(run_dir)
     target = int(config["steps"])
     last = rows[-1] if rows else {}
     steps = int(last.get("env_steps", 0))
@@ -160,7 +179,7 @@ def summarize(run_dir: Path) -> dict:
         "slot_permanence": int(config.get("slot_permanence", 0)),
         "scalor_network": scalor_network(config),
         "init_from": config.get("init_from") or None,
-        "bf16": str(config.get("bf16", False)) == "True",
+        "bf16": uses_bf16(config),
         "compiled": config.get("compile", "False") == "True",
         "eval_episodes": int(config["eval_episodes"]),
         "last_avg_final_distance": last.get("avg_final_distance"),
@@ -206,7 +225,7 @@ def main() -> None:
     for run in runs:
         if not ProgressLog.read(run / "progress.csv"):
             continue  # started, no evaluation yet
-        config = json.loads((run / "config.json").read_text())
+        config = read_config(run)
         dest = args.output / run_name(config) / run.name
         dest.mkdir(parents=True, exist_ok=True)
         for name in FILES:  # nothing to copy for a run already collected (a root may be OUT)

@@ -1,10 +1,10 @@
-"""``examples/smorl.py --bf16``: speed and numerics of the SAC update under bf16 autocast.
+"""``examples/smorl.py --precision bf16``: speed and numerics of the SAC update under bf16 autocast.
 
 The SMORL runs here are bounded by SAC updates, and the reference batch (2048) costs ~8x the
 batch of 256 the runs use (``benchmarks/smorl_update_speed.py``). This CPU has AMX, which runs
-bf16 matrix products fast, so ``--bf16`` runs the SAC loss forward (and so its backward) under
+bf16 matrix products fast, so ``--precision bf16`` runs the SAC loss forward (and so its backward) under
 ``torch.autocast("cpu", dtype=torch.bfloat16)``. This script builds two agents of
-``examples/smorl.py`` (the same config, one with ``--bf16``; ``--compile`` for both unless
+``examples/smorl.py`` (the same config, one with ``--precision bf16``; ``--compile`` for both unless
 ``--eager``) with the same parameters and one replay buffer of real ``MultiObjectRearrange``
 transitions, and per batch size:
 
@@ -59,10 +59,14 @@ def main() -> None:
     torch.set_num_threads(1)
     argv = ["--n-objects", str(args.n_objects), "--pretrain-steps", "500"]
     argv += [] if args.eager else ["--compile"]
-    cfg = example.parse_config([*argv, "--batch-size", str(args.batch_sizes[0])])
+    cfg = example.parse_config(
+        [*argv, "--batch-size", str(args.batch_sizes[0]), "--precision", "fp32"]
+    )
     fp32 = example.Agent(cfg, example.pretrain_data(cfg))
     speed.fill(fp32, cfg, args.fill_steps)
-    cfg_bf16 = example.parse_config([*argv, "--batch-size", str(args.batch_sizes[0]), "--bf16"])
+    cfg_bf16 = example.parse_config(
+        [*argv, "--batch-size", str(args.batch_sizes[0]), "--precision", "bf16"]
+    )
     bf16 = example.Agent(cfg_bf16, example.pretrain_data(cfg_bf16))
     bf16.rb = fp32.rb  # one buffer: the same batches
     results = []

@@ -46,6 +46,7 @@ import json
 import math
 import time
 from pathlib import Path
+from typing import Literal
 
 import torch
 from tensordict.nn import TensorDictModule
@@ -79,6 +80,7 @@ from torchrl_oc.smorl import (
 )
 from torchrl_oc.smorl.plot import plot_distance_runs
 from torchrl_oc.utils import ProgressLog
+from torchrl_oc.utils.precision import resolve_precision
 from torchrl_oc.utils.run_dir import (
     load_checkpoint,
     parse_dataclass,
@@ -118,7 +120,15 @@ COLUMNS = (
 #: the SAC statistics logged with each evaluation: means over the updates of the last iteration
 LOSS_STATS = ("loss_actor", "loss_q", "alpha", "entropy")
 # options that may differ between a run and its resumption
-RESUMABLE = {"steps", "resume", "checkpoint_every", "num_workers", "progress", "compile"}
+RESUMABLE = {
+    "steps",
+    "resume",
+    "checkpoint_every",
+    "num_workers",
+    "progress",
+    "compile",
+    "precision",
+}
 
 
 #: what the replay buffer does not keep: the images and the slot masks the slot encoder wrote
@@ -279,11 +289,12 @@ class Config:
     compile: bool = False
     """torch.compile the SAC loss forward (about 2 minutes to compile; see
     benchmarks/results/smorl_update_speed_compile.json for its speed and numerics)"""
-    bf16: bool = False
-    """run the SAC loss forward under bf16 autocast (the CPU's AMX; 1.3-1.6x faster updates,
-    benchmarks/results/smorl_update_bf16.json); off by default: on 1 object the critic of a bf16
-    run diverged (loss 8e24 by 20k env steps) where the same fp32 run learned to push
-    (benchmarks/results/smorl/README.md)"""
+    precision: Literal["auto", "bf16", "fp32"] = "auto"
+    """the SAC loss forward's precision: auto (bf16 autocast where the CPU has native bf16,
+    torchrl_oc.utils.precision, else fp32), bf16 (even where it is emulated, with a warning) or
+    fp32. On 1 object the critic of a bf16 run diverged (loss 8e24 by 20k env steps) where the
+    same fp32 run learned to push (benchmarks/results/smorl/README.md); a non-finite SAC loss
+    stops the run with an error naming the last good checkpoint"""
     progress: bool = True
     """show a tqdm bar"""
 
@@ -542,6 +553,8 @@ class Agent:
         self.loss.make_value_estimator(gamma=cfg.gamma)
         self.target_updater = FlatSoftUpdate(self.loss, tau=cfg.tau)
         self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=cfg.lr, fused=True)
+        #: the SAC loss forward's autocast dtype (``None``: fp32), from ``--precision``
+        self.autocast_dtype = resolve_precision(cfg.precision, option="precision")
         self._loss_terms = self.loss_terms
         if cfg.compile:
             # inductor draws its own random numbers unless told otherwise; this keeps eager's
@@ -554,8 +567,14 @@ class Agent:
     def update(self, n: int) -> dict[str, float]:
         """``n`` SAC updates on relabelled batches, each followed by a soft target update."""
         stats = torch.zeros(4)
-        for _ in range(n):
+        for i in range(n):
             loss, terms = self._loss_terms(self.rb.sample())
+            if not bool(torch.isfinite(loss)):  # before the step: the networks stay as they were
+                raise NonFiniteLossError(
+                    f"non-finite SAC loss in update {i + 1} of {n} ("
+                    + ", ".join(f"{k}={v:.4g}" for k, v in zip(LOSS_STATS, terms.tolist()))
+                    + ")"
+                )
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
             self.optimizer.step()
@@ -567,7 +586,8 @@ class Agent:
     def loss_terms(self, batch) -> tuple[torch.Tensor, torch.Tensor]:
         """The summed SAC loss of a batch and its detached ``LOSS_STATS`` (compiled under
         ``--compile``)."""
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.cfg.bf16):
+        dtype = self.autocast_dtype
+        with torch.autocast("cpu", dtype=dtype or torch.bfloat16, enabled=dtype is not None):
             out = self.loss(batch)
         loss = (out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]).float()
         terms = [out["loss_actor"], out["loss_qvalue"], out["alpha"], out["entropy"]]
@@ -587,6 +607,10 @@ class Agent:
         self.rb._rng.set_state(state["rb_rng"])
         if self.density is not None:
             self.density.load_state_dict(state["density"])
+
+
+class NonFiniteLossError(RuntimeError):
+    """A SAC loss that is NaN or infinite: the run stops instead of training on."""
 
 
 def init_networks(agent: Agent, run_dir: str | Path) -> int:
@@ -773,6 +797,22 @@ def _encode_goal_image(slot_transform, td):
     return slot_transform(goal).get("slots")
 
 
+def non_finite_message(err: Exception, run: dict, cfg: Config, checkpoint: Path) -> str:
+    """What a run that met a non-finite SAC loss says: the env step, the last good checkpoint."""
+    where = f"{err}, after env step {run['env_steps']} ({run['updates']} updates done)"
+    saved = run.get("checkpoint_env_steps")
+    if saved is None:
+        return (
+            f"{where}; no checkpoint was written yet: start again in a new --logdir, e.g. with "
+            "--precision fp32 or a smaller --lr"
+        )
+    return (
+        f"{where}; the last good checkpoint is {checkpoint} (env step {saved}): continue from it "
+        f"with --resume --logdir {cfg.logdir} --precision fp32 (a resumed run repeats the same "
+        "batches, so change the precision), or start a new --logdir with other settings"
+    )
+
+
 def main(argv: list[str] | None = None) -> dict:
     cfg = parse_config(argv)
     torch.set_num_threads(cfg.threads)
@@ -794,6 +834,7 @@ def main(argv: list[str] | None = None) -> dict:
     state = torch.load(checkpoint / "state.pt", weights_only=False) if cfg.resume else None
     if state is not None:
         run = state["run"]
+    run["precision"] = "fp32" if agent.autocast_dtype is None else "bf16"  # what auto resolved to
     collector = make_collector(cfg, agent, run["env_steps"])
     if state is not None:  # after building the collector, which may draw random numbers
         agent.load_state_dict(load_checkpoint(checkpoint, {"replay_buffer": agent.rb})["agent"])
@@ -821,7 +862,12 @@ def main(argv: list[str] | None = None) -> dict:
             n_updates = int(run["update_credit"])
             run["update_credit"] -= n_updates
             t0 = time.perf_counter()
-            stats = agent.update(n_updates)
+            try:
+                stats = agent.update(n_updates)
+            except NonFiniteLossError as err:
+                collector.shutdown()
+                evaluator.close()
+                raise NonFiniteLossError(non_finite_message(err, run, cfg, checkpoint)) from err
             run["update_s"] += time.perf_counter() - t0
             run["updates"] += n_updates
             if cfg.num_workers > 1:
@@ -851,6 +897,7 @@ def main(argv: list[str] | None = None) -> dict:
             )
         if (cfg.checkpoint_every and run["env_steps"] % cfg.checkpoint_every < frames) or done:
             run["wall_time_s"] = time.perf_counter() - start
+            run["checkpoint_env_steps"] = run["env_steps"]
             save_checkpoint(
                 checkpoint, {"replay_buffer": agent.rb}, {"agent": agent.state_dict(), "run": run}
             )

@@ -5,13 +5,14 @@ from __future__ import annotations
 import importlib.util
 import json
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from torchrl_oc.utils import ProgressLog
+from torchrl_oc.utils import ProgressLog, precision
 
 _PATH = Path(__file__).resolve().parents[2] / "examples" / "smorl.py"
 _spec = importlib.util.spec_from_file_location("smorl_example", _PATH)
@@ -251,25 +252,74 @@ def test_evaluation_attempts_stop_when_solved_or_run_their_horizon(flag, stops):
     evaluator.close()
 
 
-def test_bf16_loss_is_fp32_and_close_to_fp32():
-    """``--bf16`` runs the SAC loss under bf16 autocast; its loss and statistics stay fp32 and
-    near the fp32 loss of the same parameters, batch and actor noise."""
-    out = {}
-    for flag in ("--no-bf16", "--bf16"):
-        cfg = example.parse_config([*SMALL, "--policy", "attention", "--n-objects", "2", flag])
-        torch.manual_seed(0)  # the same networks
+@pytest.mark.parametrize(
+    "native, choice, dtype",
+    [(True, "auto", torch.bfloat16), (False, "auto", None), (True, "fp32", None)],
+)
+def test_precision_follows_the_host(monkeypatch, native, choice, dtype):
+    """``--precision auto`` (the default) autocasts to bf16 only where torch reports native bf16."""
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: native)
+    cfg = example.parse_config([*SMALL, "--pretrain-steps", "20", "--precision", choice])
+    assert example.parse_config([]).precision == "auto"
+    assert example.Agent(cfg, example.pretrain_data(cfg)).autocast_dtype is dtype
+
+
+def test_explicit_bf16_on_an_emulating_host_warns(monkeypatch):
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: False)
+    monkeypatch.setattr(precision, "_WARNED", set())  # the warning is given once per process
+    cfg = example.parse_config([*SMALL, "--pretrain-steps", "20", "--precision", "bf16"])
+    with pytest.warns(RuntimeWarning, match="emulated"):
         agent = example.Agent(cfg, example.pretrain_data(cfg))
+    assert agent.autocast_dtype is torch.bfloat16
+    with pytest.raises(SystemExit):
+        example.parse_config(["--precision", "fp16"])
+
+
+def test_bf16_loss_is_fp32_and_close_to_fp32():
+    """``--precision bf16`` runs the SAC loss under bf16 autocast; its loss and statistics stay
+    fp32 and near the fp32 loss of the same parameters, batch and actor noise."""
+    out = {}
+    for choice in ("fp32", "bf16"):
+        cfg = example.parse_config(
+            [*SMALL, "--policy", "attention", "--n-objects", "2", "--precision", choice]
+        )
+        torch.manual_seed(0)  # the same networks
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # bf16 may be emulated here
+            agent = example.Agent(cfg, example.pretrain_data(cfg))
         batch = _relabelled_batch(cfg, agent)
         torch.manual_seed(1)  # the same actor noise
         loss, terms = agent.loss_terms(batch)
         loss.backward()
         grad = torch.cat([p.grad.flatten() for p in agent.loss.parameters() if p.grad is not None])
-        out[flag] = loss, terms, grad
+        out[choice] = loss, terms, grad
     (loss32, terms32, grad32), (loss16, terms16, grad16) = out.values()
     assert loss16.dtype == terms16.dtype == torch.float32
     torch.testing.assert_close(terms16, terms32, rtol=0.1, atol=0.02)
     assert (grad16 - grad32).norm() < 0.2 * grad32.norm()
     assert not torch.equal(grad16, grad32)  # autocast did run in bf16
+
+
+def test_non_finite_loss_stops_the_run_naming_the_last_good_checkpoint(tmp_path):
+    """A NaN in the critic (as a diverged bf16 run's loss of 8e24 becomes) stops the run at its
+    first update, with the env step and the checkpoint to resume from; nothing is overwritten."""
+    logdir = tmp_path / "run"
+    args = [*SMALL, "--checkpoint-every", "40", "--logdir", str(logdir)]
+    example.main([*args, "--steps", "40"])  # the checkpoint at 40, before any update
+    state_path = logdir / "checkpoint" / "state.pt"
+    state = torch.load(state_path, weights_only=False)
+    critic = [k for k in state["agent"]["loss"] if k.startswith("qvalue_network_params")]
+    state["agent"]["loss"][critic[0]].fill_(float("nan"))
+    torch.save(state, state_path)
+    saved, progress = state_path.read_bytes(), (logdir / "progress.csv").read_text()
+    with pytest.raises(example.NonFiniteLossError) as err:
+        example.main([*args, "--steps", "80", "--resume"])
+    message = str(err.value)
+    assert "non-finite SAC loss in update 1 of" in message and "loss_q=nan" in message
+    assert "after env step 50" in message and "(env step 40)" in message
+    assert str(logdir / "checkpoint") in message and "--resume" in message
+    assert state_path.read_bytes() == saved
+    assert (logdir / "progress.csv").read_text() == progress
 
 
 def _relabelled_batch(cfg, agent):
