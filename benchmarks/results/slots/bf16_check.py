@@ -1,6 +1,6 @@
 """fp32 vs bf16 autocast on the committed config: step time and loss on the same batches.
 
-Usage: python benchmarks/results/slots/bf16_check.py ~/torchrl_oc_runs/slots/data/z125/train.pt
+Usage: python benchmarks/results/slots/bf16_check.py $RUNS/slots/data/z125/train.pt
 Writes bf16_check.json next to this file. Times are of one thread, on a shared machine.
 """
 

@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/results/slots/make_experiments_json.py ~/torchrl_oc_runs/slots/e*
+    python benchmarks/results/slots/make_experiments_json.py $RUNS/slots/e*
 
 Each argument is a ``--logdir`` of ``examples/pretrain_slots.py`` (``config.json`` and
 ``progress.csv``); a run stopped before its ``--steps`` is marked ``"finished": false``. The
