@@ -368,6 +368,8 @@ def main(argv=None) -> dict:
     env_kwargs = {"image_size": size, "camera_zoom": meta.get("camera_zoom", 1.0)}
     if meta.get("robot_rgba") is not None:  # the scenes the encoder was trained on
         env_kwargs["robot_rgba"] = tuple(meta["robot_rgba"])
+    if meta.get("scene", "plain") != "plain":
+        env_kwargs.update(scene=meta["scene"], scene_seed=meta.get("scene_seed", 0))
     frames = collect_slot_frames(
         (2, 3, 4), episodes=args.episodes, steps=args.episode_steps, seed=2, env_kwargs=env_kwargs
     )

@@ -125,6 +125,13 @@ def parse_args(argv=None) -> argparse.Namespace:
         help="draw the robot in this one colour (MultiObjectRearrange(robot_rgba=...))",
     )
     p.add_argument(
+        "--scene",
+        choices=("plain", "textured"),
+        default="plain",
+        help="MultiObjectRearrange(scene=...): textured is the hard scene (textures, clutter, light)",
+    )
+    p.add_argument("--scene-seed", type=int, default=0, help="the textured scene's texture set")
+    p.add_argument(
         "--frames",
         type=Path,
         default=None,
@@ -172,6 +179,8 @@ def get_frames(args: argparse.Namespace):
     env_kwargs = {"image_size": args.image_size, "camera_zoom": args.camera_zoom}
     if args.robot_rgba is not None:
         env_kwargs["robot_rgba"] = tuple(args.robot_rgba)
+    if args.scene != "plain":
+        env_kwargs.update(scene=args.scene, scene_seed=args.scene_seed)
     common = dict(steps=args.episode_steps, env_kwargs=env_kwargs)
     ev = collect_slot_frames(args.n_objects, episodes=args.eval_episodes, seed=1, **common)
     tr = collect_slot_frames(args.n_objects, episodes=args.train_episodes, seed=0, **common)
@@ -310,6 +319,8 @@ def main(argv=None) -> dict:
         mae=ProgressLog.read(args.logdir / "mae_progress.csv")[-1] if mae_path.exists() else None,
         camera_zoom=args.camera_zoom,
         robot_rgba=args.robot_rgba,
+        scene=args.scene,
+        scene_seed=args.scene_seed,
     )
     save_slot_figure(args.logdir / "slots.png", model, held_out, seed=cfg.seed)
     return final

@@ -89,12 +89,186 @@ _FINGER_JOINTS = ("robot0:r_gripper_finger_joint", "robot0:l_gripper_finger_join
 _ASSETS = os.path.join(os.path.dirname(gymnasium_robotics.__file__), "envs", "assets", "fetch")
 
 
+# -- the textured look (scene="textured") ---------------------------------------------------
+#: the scene looks of :class:`RearrangeSim` (``scene=``)
+SCENES = ("plain", "textured")
+#: textured look: materials per texture kind (checker, gradient, noise) for the floor and table
+_LOOK_VARIANTS = 2
+#: textured look: flat coloured patches on the table (clutter; background in the segmentation)
+_LOOK_DECALS = 8
+#: side of the generated textures, pixels
+_TEX_SIZE = 64
+
+
+def _random_colour(rng: np.random.Generator) -> np.ndarray:
+    """An RGB colour in [0, 1]: a random hue, saturation 0.2-1, value 0.25-1."""
+    h, s, v = rng.uniform(0, 1), rng.uniform(0.2, 1.0), rng.uniform(0.25, 1.0)
+    k = (np.array([5.0, 3.0, 1.0]) + h * 6.0) % 6.0
+    return v - v * s * np.clip(np.minimum(k, 4.0 - k), 0.0, 1.0)
+
+
+def checker_texture(rng: np.random.Generator, size: int = _TEX_SIZE, cells: int | None = None):
+    """``[size, size, 3]`` uint8: a checkerboard of two random colours (2-8 cells a side)."""
+    cells = int(rng.choice([2, 4, 8])) if cells is None else cells
+    a, b = _random_colour(rng), _random_colour(rng)
+    i = np.arange(size) * cells // size
+    mask = ((i[:, None] + i[None, :]) % 2).astype(bool)
+    return (np.where(mask[..., None], a, b) * 255).astype(np.uint8)
+
+
+def gradient_texture(rng: np.random.Generator, size: int = _TEX_SIZE):
+    """``[size, size, 3]`` uint8: a linear gradient between two random colours, random direction."""
+    a, b = _random_colour(rng), _random_colour(rng)
+    angle = rng.uniform(0, 2 * np.pi)
+    y, x = np.mgrid[0:size, 0:size] / (size - 1) - 0.5
+    t = np.clip(0.5 + (x * np.cos(angle) + y * np.sin(angle)), 0.0, 1.0)[..., None]
+    return ((a * (1 - t) + b * t) * 255).astype(np.uint8)
+
+
+def noise_texture(rng: np.random.Generator, size: int = _TEX_SIZE):
+    """``[size, size, 3]`` uint8: smooth multi-coloured blotches (random colours on a 4-8 grid,
+    bilinearly interpolated) plus fine grain."""
+    cells = int(rng.integers(4, 9))
+    coarse = np.stack([_random_colour(rng) for _ in range(cells * cells)]).reshape(cells, cells, 3)
+    pos = np.linspace(0, cells - 1, size)
+    i0 = np.floor(pos).astype(int).clip(0, cells - 2)
+    f = (pos - i0)[:, None]
+    rows = coarse[i0] * (1 - f[..., None]) + coarse[i0 + 1] * f[..., None]  # [size, cells, 3]
+    cols = rows[:, i0] * (1 - f.T[..., None]) + rows[:, i0 + 1] * f.T[..., None]
+    grain = rng.normal(0.0, 0.06, (size, size, 1))
+    return (np.clip(cols + grain, 0, 1) * 255).astype(np.uint8)
+
+
+TEXTURES = {"checker": checker_texture, "gradient": gradient_texture, "noise": noise_texture}
+"""The texture generators of the textured look (each ``f(rng) -> [64, 64, 3] uint8``)."""
+
+
+def _add_texture(spec: mujoco.MjSpec, name: str, image: np.ndarray, **material) -> None:
+    h, w, _ = image.shape
+    spec.add_texture(name=name, type=mujoco.mjtTexture.mjTEXTURE_2D, width=w, height=h, nchannel=3)
+    spec.texture(name).data = np.ascontiguousarray(image).tobytes()
+    textures = [""] * len(mujoco.mjtTextureRole.__members__)
+    textures[int(mujoco.mjtTextureRole.mjTEXROLE_RGB)] = name
+    spec.add_material(name=name, textures=textures[: int(mujoco.mjtTextureRole.mjNTEXROLE)],
+                      specular=0.0, shininess=0.0, reflectance=0.0, **material)  # fmt: skip
+
+
+class TexturedLook:
+    """The textured, cluttered look of the scene (``scene="textured"``): rendering only.
+
+    At construction (from ``seed``) it adds to the spec, for the floor and for the table,
+    ``_LOOK_VARIANTS`` materials of each texture kind of :data:`TEXTURES` (checker, gradient,
+    noise), one two-colour checker material per puck (its own colour and a random second one:
+    pucks of several colours), ``_LOOK_DECALS`` flat patches on the table (visual only: they
+    collide with nothing and are background in the segmentation) and a second, coloured point
+    light. :meth:`draw` then picks, per episode, the floor's and the table's material and tint,
+    each puck's brightness, the patches' places, sizes, turns and colours, and both lights'
+    directions, colours and strengths. Fetch keeps its own colours (unless ``robot_rgba``).
+
+    None of this touches the physics: the added geoms have ``contype = conaffinity = 0``.
+    """
+
+    def __init__(self, seed: int = 0) -> None:
+        self.seed = int(seed)
+
+    def add_to_spec(self, spec: mujoco.MjSpec, n_objects: int) -> None:
+        """Add the textures, materials, patches and the second light to ``spec``."""
+        rng = np.random.default_rng(self.seed)
+        for part in ("floor", "table"):
+            for kind, make in TEXTURES.items():
+                for v in range(_LOOK_VARIANTS):
+                    # texuniform: texrepeat tiles per metre (a table tile is 0.25-0.5 m)
+                    repeat = rng.uniform(2.0, 4.0)
+                    _add_texture(spec, f"look_{part}_{kind}{v}", make(rng),
+                                 texrepeat=[repeat, repeat], texuniform=True)  # fmt: skip
+        for k in range(n_objects):
+            image = checker_texture(rng, cells=2)
+            second = _random_colour(rng)
+            own = np.clip(PUCK_COLORS[k, :3] * 1.4, 0, 1)
+            mask = (image == image[0, 0]).all(-1)
+            image = (np.where(mask[..., None], own, second) * 255).astype(np.uint8)
+            # one tile across the puck's face: four quarters in two colours
+            repeat = 1.0 / (2 * PUCK_RADIUS)
+            _add_texture(spec, f"look_puck{k}", image, texrepeat=[repeat, repeat], texuniform=True)
+            spec.geom(f"object{k}").material = f"look_puck{k}"
+        for i in range(_LOOK_DECALS):
+            spec.worldbody.add_geom(
+                name=f"look_decal{i}",
+                type=mujoco.mjtGeom.mjGEOM_BOX,
+                pos=[TABLE_CENTER[0], TABLE_CENTER[1], TABLE_TOP_Z + 0.0005 * (i + 1)],
+                size=[0.03, 0.02, 0.0005],
+                contype=0,
+                conaffinity=0,
+                rgba=[0.5, 0.5, 0.5, 1.0],
+            )
+        spec.worldbody.add_light(
+            name="look_light", type=mujoco.mjtLightType.mjLIGHT_SPOT, pos=[1.3, 0.75, 1.5],
+            dir=[0, 0, -1], diffuse=[0.3, 0.3, 0.3], castshadow=False, cutoff=60.0,
+        )  # fmt: skip
+
+    def bind(self, model: mujoco.MjModel, n_objects: int) -> None:
+        """Find the ids of what :meth:`add_to_spec` added, in the compiled ``model``."""
+        name = lambda kind, n: mujoco.mj_name2id(model, kind, n)  # noqa: E731
+        geom, mat, light = (
+            mujoco.mjtObj.mjOBJ_GEOM,
+            mujoco.mjtObj.mjOBJ_MATERIAL,
+            mujoco.mjtObj.mjOBJ_LIGHT,
+        )
+        self._floor = name(geom, "floor0")
+        self._table = int(model.body("table0").geomadr[0])
+        self._mats = {
+            part: np.array([name(mat, f"look_{part}_{kind}{v}") for kind in TEXTURES
+                            for v in range(_LOOK_VARIANTS)])
+            for part in ("floor", "table")
+        }  # fmt: skip
+        self._puck_mats = np.array([name(mat, f"look_puck{k}") for k in range(n_objects)])
+        self._decals = np.array([name(geom, f"look_decal{i}") for i in range(_LOOK_DECALS)])
+        self._lights = np.array([name(light, "light0"), name(light, "look_light")])
+
+    def draw(self, model: mujoco.MjModel, rng: np.random.Generator) -> None:
+        """Draw an episode's look from ``rng`` into ``model`` (run ``mj_forward`` after it)."""
+        for part, geom in (("floor", self._floor), ("table", self._table)):
+            mat = self._mats[part][rng.integers(len(self._mats[part]))]
+            model.geom_matid[geom] = mat
+            model.geom_rgba[geom] = [1.0, 1.0, 1.0, 1.0]
+            model.mat_rgba[mat] = [*rng.uniform(0.6, 1.0, 3), 1.0]
+        for mat in self._puck_mats:
+            model.mat_rgba[mat] = [*np.full(3, rng.uniform(0.8, 1.0)), 1.0]
+        n = len(self._decals)
+        half = TABLE_HALF_EXTENT - 0.04
+        xy = TABLE_CENTER + rng.uniform(-1, 1, (n, 2)) * half
+        model.geom_pos[self._decals, :2] = xy
+        model.geom_size[self._decals, :2] = rng.uniform(0.012, 0.045, (n, 2))
+        yaw = rng.uniform(0, np.pi, n)
+        model.geom_quat[self._decals] = np.stack(
+            [np.cos(yaw / 2), np.zeros(n), np.zeros(n), np.sin(yaw / 2)], -1
+        )
+        model.geom_rgba[self._decals] = np.concatenate(
+            [np.stack([_random_colour(rng) for _ in range(n)]), np.ones((n, 1))], -1
+        )
+        key, spot = self._lights
+        tilt, turn = rng.uniform(0, 0.6), rng.uniform(0, 2 * np.pi)
+        model.light_dir[key] = [
+            np.sin(tilt) * np.cos(turn),
+            np.sin(tilt) * np.sin(turn),
+            -np.cos(tilt),
+        ]
+        model.light_diffuse[key] = rng.uniform(0.4, 0.9) * rng.uniform(0.8, 1.0, 3)
+        model.light_ambient[key] = np.full(3, rng.uniform(0.05, 0.35))
+        model.light_pos[spot] = [*(TABLE_CENTER + rng.uniform(-0.4, 0.4, 2)), rng.uniform(0.9, 1.6)]
+        model.light_diffuse[spot] = rng.uniform(0.0, 0.6) * rng.uniform(0.5, 1.0, 3)
+        aim = np.array([*(TABLE_CENTER + rng.uniform(-0.2, 0.2, 2)), TABLE_TOP_Z])
+        d = aim - model.light_pos[spot]
+        model.light_dir[spot] = d / np.linalg.norm(d)
+
+
 def build_rearrange_spec(
     n_objects: int,
     *,
     actuated_fingers: bool = False,
     offscreen_size: int = 64,
     rim_range: Sequence[float] | None = None,
+    look: TexturedLook | None = None,
 ) -> mujoco.MjSpec:
     """Build the ``MjSpec`` of the scene: Fetch, table, ``n_objects`` pucks, camera ``"top"``.
 
@@ -105,6 +279,8 @@ def build_rearrange_spec(
         offscreen_size: minimum offscreen framebuffer width and height in pixels.
         rim_range: half extents (x, y) in metres of the rectangle, centred on the table, whose
             edges carry the puck-only rims; ``None``: the table's edges.
+        look: a :class:`TexturedLook` to add (textures, clutter, a second light); ``None``:
+            the plain scene.
 
     Returns:
         the uncompiled spec; ``spec.compile()`` gives the ``MjModel``.
@@ -190,6 +366,8 @@ def build_rearrange_spec(
         quat=[0.7071, 0.0, 0.0, 0.7071],
         fovy=45.0,
     )
+    if look is not None:
+        look.add_to_spec(spec, n_objects)
     spec.visual.global_.offwidth = max(offscreen_size, 64)
     spec.visual.global_.offheight = max(offscreen_size, 64)
     # no multisampling: 2x faster on software GL, and segmentation ids are not blended
@@ -226,6 +404,10 @@ class RearrangeSim:
             inside the table edges. Checked by :class:`MultiObjectRearrangeEnv`.
         rim_range: half extents (x, y) in metres of the rectangle whose edges carry the
             puck-only rims; ``None``: ``TABLE_HALF_EXTENT``, the table's edges.
+        scene: ``"plain"`` (the white table, one-coloured pucks) or ``"textured"``
+            (:class:`TexturedLook`: textures, clutter, random light; :meth:`draw_look` draws an
+            episode's look). Rendering only: the physics is the same.
+        scene_seed: seed of the textured look's textures and second colours (``"textured"``).
 
     The observation vector (:meth:`observation`, length ``10 + 6 * n_objects``) is laid out as
     :func:`observation_slices` describes: gripper position (3), gripper linear velocity * dt
@@ -256,6 +438,8 @@ class RearrangeSim:
         offscreen_size: int = 64,
         hand_range: Sequence[float] | None = None,
         rim_range: Sequence[float] | None = None,
+        scene: Literal["plain", "textured"] = "plain",
+        scene_seed: int = 0,
     ) -> None:
         if action_mode not in ("xy", "full"):
             raise ValueError(f"action_mode must be 'xy' or 'full', got {action_mode!r}.")
@@ -274,12 +458,20 @@ class RearrangeSim:
         self.keep_pucks_inside_rims = True
         #: how many times a step has set a puck back since construction
         self.rim_corrections = 0
+        if scene not in SCENES:
+            raise ValueError(f"scene must be one of {SCENES}, got {scene!r}.")
+        self.scene = scene
+        #: the textured look (``scene="textured"``), else ``None``
+        self.look = TexturedLook(scene_seed) if scene == "textured" else None
         self.model = build_rearrange_spec(
             n_objects,
             actuated_fingers=action_mode == "full",
             offscreen_size=offscreen_size,
             rim_range=self.rim_range,
+            look=self.look,
         ).compile()
+        if self.look is not None:
+            self.look.bind(self.model, n_objects)
         self.data = mujoco.MjData(self.model)
         self.dt = self.n_substeps * self.model.opt.timestep
         m = self.model
@@ -365,6 +557,16 @@ class RearrangeSim:
             m.mat_specular[mat] = 0.0
             m.mat_shininess[mat] = 0.0
             m.mat_reflectance[mat] = 0.0
+
+    def draw_look(self, rng: np.random.Generator) -> None:
+        """Draw a new textured look from ``rng`` (``scene="textured"``; see :class:`TexturedLook`).
+
+        Changes only what is rendered; call it before :meth:`reset` (which recomputes the
+        kinematics the renderer reads).
+        """
+        if self.look is None:
+            raise RuntimeError("draw_look() needs scene='textured'.")
+        self.look.draw(self.model, rng)
 
     # -- state ----------------------------------------------------------------------------
     def get_state(self) -> np.ndarray:

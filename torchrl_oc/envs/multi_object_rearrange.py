@@ -71,6 +71,7 @@ from torchrl_oc.envs._rearrange_scene import (
     MAX_OBJECTS,
     PUCK_RADIUS,
     PUSH_STARTS,
+    SCENES,
     TABLE_CENTER,
     TABLE_HALF_EXTENT,
     RearrangeSim,
@@ -200,6 +201,17 @@ class MultiObjectRearrangeEnv(EnvBase):
             example ``(0.08, 0.08, 0.08, 1)``) instead of Fetch's greys, white and blue;
             ``None`` (default) keeps Fetch's look. A one-coloured arm is one colour-uniform
             region for slot encoders (see ``benchmarks/object_discovery.py``). Rendering only.
+        scene: ``"plain"`` (default: grey floor, white table, one-coloured pucks, one light)
+            or ``"textured"``: a scene that is hard for pixel reconstruction
+            (:class:`~torchrl_oc.envs._rearrange_scene.TexturedLook`): checker, gradient and
+            noise textures on the floor and the table, pucks of two colours, 8 flat coloured
+            patches on the table (background in the segmentation), Fetch's own robot colours
+            (unless ``robot_rgba``) and a random key light plus a coloured spot light. Each
+            full reset draws the episode's look (textures, tints, patches, lights) from a
+            generator of its own, seeded by :meth:`set_seed`: the same seed gives the same
+            frames, and the physics and the layouts are those of ``"plain"`` with that seed.
+            Rendering only (``benchmarks/results/object_discovery_textured_frames.png``).
+        scene_seed: seed of the textured look's texture set (int >= 0; ``"textured"`` only).
         goal_hide_arm: render the goal image with the robot moved out of view (default) or
             where it is at the start.
         max_episode_steps: truncation horizon; ``None`` gives ``(2 (n_objects + 1) - 1) * H``
@@ -281,6 +293,8 @@ class MultiObjectRearrangeEnv(EnvBase):
         camera: Literal["top", "top_perspective"] = "top",
         camera_zoom: float = 1.0,
         robot_rgba: Sequence[float] | None = None,
+        scene: Literal["plain", "textured"] = "plain",
+        scene_seed: int = 0,
         goal_hide_arm: bool = True,
         max_episode_steps: int | None = None,
         reward_type: Literal["sum", "mean", "sparse"] = "sum",
@@ -319,6 +333,7 @@ class MultiObjectRearrangeEnv(EnvBase):
             ("hand_start", hand_start, _HAND_STARTS),
             ("reward_type", reward_type, _REWARD_TYPES),
             ("camera", camera, _CAMERAS),
+            ("scene", scene, SCENES),
         ):
             if value not in valid:
                 raise ValueError(f"Unknown {name}={value!r}; choose one of {valid}.")
@@ -326,6 +341,7 @@ class MultiObjectRearrangeEnv(EnvBase):
         if max_episode_steps is not None:
             max_episode_steps = check_int("max_episode_steps", max_episode_steps, minimum=1)
         chain_episodes = check_int("chain_episodes", chain_episodes, minimum=1)
+        scene_seed = check_int("scene_seed", scene_seed, minimum=0)
         distance_threshold = check_number(
             "distance_threshold", distance_threshold, positive=True, unit="(metres)"
         )
@@ -400,6 +416,8 @@ class MultiObjectRearrangeEnv(EnvBase):
             offscreen_size=max(image_size),
             hand_range=hand_range,
             rim_range=rim_range,
+            scene=scene,
+            scene_seed=scene_seed,
         )
         self.sim.keep_pucks_inside_rims = bool(rim_clamp)
         self.hand_range = hand_range
@@ -407,6 +425,8 @@ class MultiObjectRearrangeEnv(EnvBase):
         if camera_zoom != 1.0:
             self._zoom_cameras(camera_zoom)
         self.robot_rgba = robot_rgba
+        self.scene, self.scene_seed = scene, scene_seed
+        self._look_rng = np.random.default_rng()  # the textured look's draws (set_seed)
         if robot_rgba is not None:
             self.sim.paint_robot(robot_rgba)
         self.control_labels = bool(control_labels)
@@ -709,6 +729,8 @@ class MultiObjectRearrangeEnv(EnvBase):
             if layout is None:  # the construction check makes this very unlikely
                 raise RuntimeError(self._no_layout_message())
             start, self._goal, hand = layout
+            if self.sim.look is not None:
+                self.sim.draw_look(self._look_rng)
             self.sim.reset(start, hand_xy=None if self.hand_start == "fixed" else hand)
             self._chained = 0
         self._truncated = False
@@ -775,6 +797,8 @@ class MultiObjectRearrangeEnv(EnvBase):
 
     def _set_seed(self, seed: int | None) -> None:
         self._rng = np.random.default_rng(seed)
+        # the textured look draws from its own stream: layouts stay those of scene="plain"
+        self._look_rng = np.random.default_rng(None if seed is None else [int(seed), 1])
         self._truncated = False  # the next reset is a full one
 
     def close(self, *, raise_if_closed: bool = True) -> None:
