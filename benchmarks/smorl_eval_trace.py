@@ -13,7 +13,9 @@ records the state at reset and after every attempt (``SubgoalComposer.last_state
 Writes ``eval_trace.json`` into the run directory (and prints it); with ``--stochastic`` the
 attempts sample the policy's actions instead of taking their mean (the evaluation's
 deterministic policy can rest in a state it does not leave), written to
-``eval_trace_stochastic.json``:
+``eval_trace_stochastic.json``; ``--eval-protocol authors`` runs the authors' protocol
+(``SubgoalComposer(protocol="authors")``: the arm's start pose as one more sub-goal, every
+attempt H steps) and writes ``eval_trace_authors.json``:
 
 - per attempt (ground-truth slots, where sub-goal k is puck k): the goal puck's distance before
   and after, the share of attempts that end with it solved (< the run's ``solved_threshold``),
@@ -21,6 +23,10 @@ deterministic policy can rest in a state it does not leave), written to
   edge (within 5 mm of the env's ``hand_range`` box), the other pucks' mean change of distance,
   and the share of attempts that push an already solved other puck out of its threshold; also
   per attempt order (first, second, ...) and per goal puck;
+- per attempt, each other puck that was solved when it began: its distance, how far the
+  attempt moved it and its speed when the attempt ended; summed up as ``knocked_off_pucks``
+  (``drifted``: moved under 1 cm, so it sat at the threshold's edge; ``pushed_away``: ended
+  beyond twice the threshold) and ``kept_pucks``;
 - the 2 cm square where most attempts leave the gripper, and their share (a collapsed policy
   parks it at one point whatever the sub-goal);
 - per puck and episode: the share solved at some point of the episode and at its end, and the
@@ -42,6 +48,7 @@ import torch
 from torchrl.envs import ExplorationType
 
 from torchrl_oc.envs._rearrange_scene import PUCK_RADIUS, TABLE_CENTER
+from torchrl_oc.utils.host import host_info
 
 ROOT = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location(
@@ -57,8 +64,15 @@ subgoals = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(subgoals)
 
 
-def attempt_stats(trace, states, threshold: float, sim) -> list[dict]:
-    """One row per attempt (skipped visits left out) from a composer episode in ``sim``."""
+def attempt_stats(trace, states, prevs, threshold: float, sim) -> list[dict]:
+    """One row per attempt (skipped visits left out) from a composer episode in ``sim``.
+
+    Sub-goal k < N is puck k; with the authors' protocol sub-goal N is the arm (its start
+    pose), whose rows have ``goal`` ``"arm"`` and no goal-puck figures. ``solved_others``: each
+    other puck that was solved when the attempt began, with its distance to its goal, how far
+    the attempt moved it and its speed (m/s) when the attempt ended: a knocked-off puck that
+    moved and still moves was pushed; one that barely moved drifted out of the threshold.
+    """
     hand_low = torch.as_tensor(sim.hand_low[:2], dtype=torch.float32)
     hand_high = torch.as_tensor(sim.hand_high[:2], dtype=torch.float32)
     rows = []
@@ -67,28 +81,47 @@ def attempt_stats(trace, states, threshold: float, sim) -> list[dict]:
             continue
         before = states[i]["object_distance"].float()
         after = states[i + 1]["object_distance"].float()
-        where_before, where_after = states[i]["slots", "where"], states[i + 1]["slots", "where"]
-        arm = where_after[0, :2]
-        moved = (where_after[goal + 1, :2] - where_before[goal + 1, :2]).norm()
-        others = torch.ones_like(before, dtype=torch.bool)
-        others[goal] = False
+        n = before.shape[0]
+        pos_before = states[i]["objects", "position"].float()
+        pos_after = states[i + 1]["objects", "position"].float()
+        speed = (pos_after - prevs[i]["objects", "position"].float()).norm(dim=-1) / sim.dt
+        moved_all = (pos_after - pos_before).norm(dim=-1)
+        arm = states[i + 1]["slots", "where"][0, :2]
+        others = torch.ones(n, dtype=torch.bool)
+        is_arm = goal >= n
+        if not is_arm:
+            others[goal] = False
         knocked = (before < threshold) & (after >= threshold) & others
         at_edge = ((arm - hand_low).abs() < 5e-3) | ((arm - hand_high).abs() < 5e-3)
-        rows.append(
+        solved_others = [
             {
-                "order": len(rows),
-                "goal": int(goal),
-                "steps": steps,
-                "goal_before": before[goal].item(),
-                "goal_after": after[goal].item(),
-                "goal_solved": bool(after[goal] < threshold),
-                "stalled": bool(moved < 5e-3),
-                "arm_at_edge": bool(at_edge.any()),
-                "others_change": (after - before)[others].mean().item() if others.any() else 0.0,
-                "knocked_off": bool(knocked.any()),
-                "arm_end": [round(v, 4) for v in arm.tolist()],
+                "puck": k,
+                "distance": round(after[k].item(), 4),
+                "moved": round(moved_all[k].item(), 4),
+                "speed": round(speed[k].item(), 4),
+                "knocked_off": bool(knocked[k]),
             }
-        )
+            for k in range(n)
+            if others[k] and before[k] < threshold
+        ]
+        row = {
+            "order": len(rows),
+            "goal": "arm" if is_arm else int(goal),
+            "steps": steps,
+            "arm_at_edge": bool(at_edge.any()),
+            "others_change": (after - before)[others].mean().item() if others.any() else 0.0,
+            "knocked_off": bool(knocked.any()),
+            "solved_others": solved_others,
+            "arm_end": [round(v, 4) for v in arm.tolist()],
+        }
+        if not is_arm:
+            row.update(
+                goal_before=before[goal].item(),
+                goal_after=after[goal].item(),
+                goal_solved=bool(after[goal] < threshold),
+                stalled=bool(moved_all[goal] < 5e-3),
+            )
+        rows.append(row)
     return rows
 
 
@@ -105,16 +138,39 @@ def mean(values) -> float | None:
     return sum(values) / len(values) if values else None
 
 
-def summarize(rows: list[dict]) -> dict:
+def summarize(rows: list[dict], threshold: float) -> dict:
+    """Shares and means over attempt rows; ``knocked_off_pucks`` tells pushes from drift."""
+    puck_rows = [r for r in rows if r["goal"] != "arm"]
+    solved = [p for r in rows for p in r["solved_others"]]
+    knocked = [p for p in solved if p["knocked_off"]]
+    kept = [p for p in solved if not p["knocked_off"]]
     return {
         "attempts": len(rows),
-        "goal_before": mean(r["goal_before"] for r in rows),
-        "goal_after": mean(r["goal_after"] for r in rows),
-        "goal_solved": mean(float(r["goal_solved"]) for r in rows),
-        "stalled": mean(float(r["stalled"]) for r in rows),
+        "arm_attempts": len(rows) - len(puck_rows),
+        "goal_before": mean(r["goal_before"] for r in puck_rows),
+        "goal_after": mean(r["goal_after"] for r in puck_rows),
+        "goal_solved": mean(float(r["goal_solved"]) for r in puck_rows),
+        "stalled": mean(float(r["stalled"]) for r in puck_rows),
         "arm_at_edge": mean(float(r["arm_at_edge"]) for r in rows),
         "others_change": mean(r["others_change"] for r in rows),
         "knocked_off": mean(float(r["knocked_off"]) for r in rows),
+        "solved_others": len(solved),
+        "knocked_off_pucks": {
+            "count": len(knocked),
+            "distance": mean(p["distance"] for p in knocked),
+            "moved": mean(p["moved"] for p in knocked),
+            "speed": mean(p["speed"] for p in knocked),
+            # moved under 1 cm in the attempt: it sat at the threshold's edge and drifted out
+            "drifted": mean(float(p["moved"] < 0.01) for p in knocked),
+            # ended beyond twice the threshold: pushed well away
+            "pushed_away": mean(float(p["distance"] >= 2 * threshold) for p in knocked),
+        },
+        "kept_pucks": {
+            "count": len(kept),
+            "distance": mean(p["distance"] for p in kept),
+            "moved": mean(p["moved"] for p in kept),
+            "speed": mean(p["speed"] for p in kept),
+        },
     }
 
 
@@ -123,6 +179,13 @@ def main() -> None:
     parser.add_argument("run_dir", type=Path)
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=123, help="offset of the episodes' seed")
+    parser.add_argument(
+        "--eval-protocol",
+        choices=("run", "ours", "authors"),
+        default="run",
+        help="the composition protocol (examples/smorl.py --eval-protocol); run: the run's own; "
+        "authors writes eval_trace_authors.json",
+    )
     parser.add_argument(
         "--stochastic",
         action="store_true",
@@ -134,6 +197,8 @@ def main() -> None:
     cfg, agent, state = ood.load_agent(args.run_dir)
     if cfg.representation != "gt":
         sys.exit("The per-puck attribution needs ground-truth slots (sub-goal k = puck k).")
+    if args.eval_protocol != "run":
+        cfg = dataclasses.replace(cfg, eval_protocol=args.eval_protocol)
     evaluator = example.Evaluator(dataclasses.replace(cfg, eval_episodes=1), agent)
     composer = evaluator.composer
     sim = evaluator.env.base_env.sim
@@ -144,7 +209,9 @@ def main() -> None:
         torch.manual_seed(cfg.seed + 10**6 + args.seed + episode)
         evaluator(args.seed + episode, exploration)
         states = composer.last_states
-        rows += attempt_stats(composer.last_trace, states, cfg.solved_threshold, sim)
+        rows += attempt_stats(
+            composer.last_trace, states, composer.last_prev_states, cfg.solved_threshold, sim
+        )
         distances = torch.stack([state["object_distance"].float() for state in states])
         ever.append((distances < cfg.solved_threshold).any(0).float().mean().item())
         final.append((distances[-1] < cfg.solved_threshold).float().mean().item())
@@ -157,6 +224,7 @@ def main() -> None:
         by_order.setdefault(r["order"], []).append(r)
     out = {
         "command": "python benchmarks/smorl_eval_trace.py " + " ".join(sys.argv[1:]),
+        "host": host_info(),
         "n_objects": cfg.n_objects,
         "checkpoint_env_steps": int(state["run"]["env_steps"]),
         "checkpoint_updates": int(state["run"]["updates"]),
@@ -168,17 +236,22 @@ def main() -> None:
         "pucks_solved_at_some_point": mean(ever),
         "pucks_solved_at_end": mean(final),
         "pucks_at_rim_at_end": mean(rim),
-        "attempts": summarize(rows),
-        "attempts_by_order": {str(k): summarize(v) for k, v in sorted(by_order.items())},
+        "eval_protocol": cfg.eval_protocol,
+        "attempts": summarize(rows, cfg.solved_threshold),
+        "attempts_by_order": {
+            str(k): summarize(v, cfg.solved_threshold) for k, v in sorted(by_order.items())
+        },
         "attempts_by_goal": {
-            str(k): summarize([r for r in rows if r["goal"] == k]) for k in range(cfg.n_objects)
+            str(k): summarize([r for r in rows if r["goal"] == k], cfg.solved_threshold)
+            for k in [*range(cfg.n_objects), "arm"]
         },
         "most_common_arm_end": subgoals.common_point(torch.tensor([r["arm_end"] for r in rows]))
         if rows
         else None,
     }
     print(json.dumps(out, indent=1))
-    name = "eval_trace_stochastic.json" if args.stochastic else "eval_trace.json"
+    name = "eval_trace" + ("_authors" if args.eval_protocol == "authors" else "")
+    name += "_stochastic.json" if args.stochastic else ".json"
     (args.run_dir / name).write_text(json.dumps(out, indent=1) + "\n")
 
 

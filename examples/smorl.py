@@ -75,6 +75,7 @@ from torchrl_oc.smorl import (
     SMORLRelabeler,
     SMORLReplayBuffer,
     SubgoalComposer,
+    arm_subgoal,
     make_slot_transform,
     make_smorl_env,
 )
@@ -190,8 +191,13 @@ class Config:
     """env steps between evaluations"""
     eval_episodes: int = 10
     """test episodes per evaluation"""
+    eval_protocol: Literal["ours", "authors"] = "ours"
+    """evaluation by composition (SubgoalComposer's protocol): ours (the goal's sub-goals,
+    an attempt ends once its sub-goal is solved, the episode once all are) or authors (the
+    authors' code: the pucks and, with ground-truth slots, the hand's start pose; every attempt
+    H steps; cyclic with skips of solved sub-goals until they come back round)"""
     eval_stop_when_solved: bool = True
-    """end an evaluation attempt once its sub-goal is solved (SubgoalComposer's default);
+    """--eval-protocol ours: end an evaluation attempt once its sub-goal is solved;
     --no-eval-stop-when-solved gives every attempt its H steps, as the authors' code does"""
     warmup_steps: int = 2000
     """env steps before the first update"""
@@ -759,8 +765,14 @@ class Evaluator:
                 goal_slots_fn,
                 reward=agent.reward,
                 horizon=horizon(cfg),
-                stop_when_solved=cfg.eval_stop_when_solved,
+                stop_when_solved=cfg.eval_stop_when_solved if cfg.eval_protocol == "ours" else None,
                 max_steps=self.max_steps,
+                protocol=cfg.eval_protocol,
+                # the hand's start pose: the arm's slot at reset (ground truth: slot 0); a
+                # learned slot set does not say which slot is the arm
+                start_subgoals_fn=arm_subgoal
+                if cfg.eval_protocol == "authors" and cfg.representation == "gt"
+                else None,
                 generator=self.generator,
             )
         else:

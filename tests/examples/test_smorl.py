@@ -14,11 +14,17 @@ import torch
 
 from torchrl_oc.utils import ProgressLog, precision
 
-_PATH = Path(__file__).resolve().parents[2] / "examples" / "smorl.py"
+_ROOT = Path(__file__).resolve().parents[2]
+_PATH = _ROOT / "examples" / "smorl.py"
 _spec = importlib.util.spec_from_file_location("smorl_example", _PATH)
 example = importlib.util.module_from_spec(_spec)
 sys.modules["smorl_example"] = example  # dataclasses look the module up
 _spec.loader.exec_module(example)
+_tspec = importlib.util.spec_from_file_location(
+    "smorl_eval_trace", _ROOT / "benchmarks" / "smorl_eval_trace.py"
+)
+trace_bench = importlib.util.module_from_spec(_tspec)
+_tspec.loader.exec_module(trace_bench)
 
 # small but complete: pre-training fit, warm-up, updates with relabelling, evaluations, checkpoint
 SMALL = [
@@ -244,12 +250,58 @@ def test_compiled_loss_trains_like_eager(tmp_path):
         torch.testing.assert_close(compiled[key], eager[key], rtol=1e-4, atol=1e-5, msg=key)
 
 
-@pytest.mark.parametrize("flag, stops", [([], True), (["--no-eval-stop-when-solved"], False)])
-def test_evaluation_attempts_stop_when_solved_or_run_their_horizon(flag, stops):
-    cfg = example.parse_config([*SMALL, "--policy", "attention", *flag])
+@pytest.mark.parametrize(
+    "flags, stops, protocol",
+    [
+        ([], True, "ours"),
+        (["--no-eval-stop-when-solved"], False, "ours"),
+        (["--eval-protocol", "authors"], False, "authors"),
+    ],
+)
+def test_evaluation_protocols_reach_the_composer(flags, stops, protocol):
+    cfg = example.parse_config([*SMALL, "--policy", "attention", *flags])
     evaluator = example.Evaluator(cfg, example.Agent(cfg, example.pretrain_data(cfg)))
     assert evaluator.composer.stop_when_solved is stops
+    assert evaluator.composer.protocol == protocol
+    # the authors' protocol adds the hand's start pose (the ground-truth arm slot) as a sub-goal
+    assert (evaluator.composer.start_subgoals_fn is not None) == (protocol == "authors")
+    stats = evaluator(0)
+    assert stats["mean_steps"] <= (2 * (1 + 1) - 1) * 10
     evaluator.close()
+
+
+def _trace_state(distance, position, arm=(1.1, 0.75)):
+    from tensordict import TensorDict
+
+    position = torch.tensor(position)
+    where = torch.cat([torch.tensor([arm]), position])
+    return TensorDict(
+        {
+            "object_distance": torch.tensor(distance),
+            "objects": TensorDict({"position": position}, [len(distance)]),
+            "slots": TensorDict({"where": where}, [len(distance) + 1]),
+        }
+    )
+
+
+def test_eval_trace_tells_knocked_off_pucks_from_drift():
+    """Puck 1 sat at 4.9 cm and drifted to 5.1 cm (2 mm); puck 2 was pushed 4 cm away."""
+    env = example.make_flat_env(example.parse_config([]), 3, 10)
+    sim = env.base_env.sim
+    before = _trace_state([0.2, 0.049, 0.01], [[1.2, 0.6], [1.3, 0.8], [1.4, 0.9]])
+    prev = _trace_state([0.1, 0.051, 0.04], [[1.25, 0.6], [1.3, 0.802], [1.43, 0.9]])
+    after = _trace_state([0.1, 0.051, 0.05], [[1.3, 0.6], [1.3, 0.802], [1.44, 0.9]])
+    trace = [(0, 20, False), (1, 0, True)]
+    rows = trace_bench.attempt_stats(trace, [before, after, after], [prev, after], 0.05, sim)
+    assert len(rows) == 1 and rows[0]["goal"] == 0 and rows[0]["knocked_off"]
+    knocked = {p["puck"]: p for p in rows[0]["solved_others"]}
+    assert set(knocked) == {1, 2} and all(p["knocked_off"] for p in knocked.values())
+    summary = trace_bench.summarize(rows, 0.05)["knocked_off_pucks"]
+    assert summary["count"] == 2 and summary["drifted"] == 0.5 and summary["pushed_away"] == 0
+    assert knocked[1]["speed"] == 0 and knocked[2]["speed"] == pytest.approx(0.01 / sim.dt, 1e-3)
+    arm = trace_bench.attempt_stats([(3, 20, False)], [before, after], [prev], 0.05, sim)
+    assert arm[0]["goal"] == "arm" and "goal_solved" not in arm[0]  # the authors' arm sub-goal
+    env.close()
 
 
 @pytest.mark.parametrize(

@@ -8,7 +8,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from torchrl_oc.smorl import SubgoalComposer, make_smorl_env
+from torchrl_oc.smorl import SubgoalComposer, arm_subgoal, make_smorl_env
 
 
 def passive(td):
@@ -119,4 +119,67 @@ def test_an_attempt_stops_when_solved_or_runs_its_horizon(stop_when_solved):
         assert 1 <= taken < 20 and stats["steps"] == taken  # solved, so the episode ended
     else:
         assert taken == 20 and stats["steps"] == 20  # held for H steps, then found solved
+    env.close()
+
+
+def test_authors_protocol_holds_every_attempt_and_adds_the_arm():
+    """Pucks + the hand's start pose, H steps per attempt, at most 2 (N + 1) - 1 attempts."""
+    env = make_smorl_env(2)  # max_episode_steps (2 (2 + 1) - 1) x 20 = 100
+    env.set_seed(0)
+    gt = env.transform[0]
+    composer = SubgoalComposer(
+        env,
+        passive,
+        gt.goal_slots,
+        horizon=20,
+        protocol="authors",
+        start_subgoals_fn=arm_subgoal,
+        generator=torch.Generator().manual_seed(0),
+    )
+    assert composer.stop_when_solved is False
+    for _ in range(3):
+        stats = composer.run_episode()
+        attempts = [(g, n) for g, n, skipped in composer.last_trace if not skipped]
+        skipped = {g for g, _, s in composer.last_trace if s}
+        assert [n for _, n in attempts] == [20] * 5 and stats["steps"] == 100
+        assert skipped <= {2}  # only the arm (sub-goal 2, where it starts) is ever solved
+        goals = [g for g, _, _ in composer.last_trace]
+        assert all((b - a) % 3 == 1 for a, b in zip(goals, goals[1:]))  # cyclic
+        assert len(composer.last_prev_states) == len(composer.last_trace)
+        assert len(composer.last_states) == len(composer.last_trace) + 1
+    env.close()
+
+
+def test_authors_protocol_ends_when_the_skips_come_back_to_the_last_attempt():
+    env = make_smorl_env(2, max_episode_steps=100)
+    for seed in range(4):
+        env.set_seed(seed)
+        composer = SubgoalComposer(
+            env,
+            passive,
+            _current_and_goal,  # sub-goal 0 solved, 1 not; 2: the arm, solved
+            horizon=20,
+            protocol="authors",
+            start_subgoals_fn=arm_subgoal,
+            generator=torch.Generator().manual_seed(seed),
+        )
+        stats = composer.run_episode()
+        trace = composer.last_trace
+        # the last attempt is the unsolved sub-goal; then 2 and 0 are skipped back round to it
+        assert trace[-3:] == [(1, 20, False), (2, 0, True), (0, 0, True)]
+        assert all(n == 20 for _, n, s in trace if not s)  # no early stop, solved or not
+        assert stats["steps"] in (20, 40) and stats["steps"] == 20 * sum(not s for *_, s in trace)
+    env.close()
+
+
+def test_protocol_options_are_checked():
+    env = make_smorl_env(1)
+    gt = env.transform[0]
+    for kwargs, match in (
+        ({"protocol": "paper"}, "Unknown protocol"),
+        ({"protocol": "authors", "stop_when_solved": True}, "gives every attempt"),
+        ({"start_subgoals_fn": arm_subgoal}, "use it with protocol='authors'"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            SubgoalComposer(env, passive, gt.goal_slots, **kwargs)
     env.close()

@@ -1,6 +1,6 @@
 """torchrl_oc.smorl: goal sampling, matching reward, relabelling and sub-goal composition (SMORL)."""
 
-from torchrl_oc.smorl.composer import SubgoalComposer
+from torchrl_oc.smorl.composer import PROTOCOLS, SubgoalComposer, arm_subgoal
 from torchrl_oc.smorl.env import SLOT_PRESENCE, make_slot_transform, make_smorl_env
 from torchrl_oc.smorl.goal_sampler import SMORLGoalSampler, sample_slot_goals
 from torchrl_oc.smorl.goal_space import GoalSpaceDensity
@@ -12,6 +12,7 @@ __all__ = [
     "FUTURE",
     "IMAGINED",
     "ORIGINAL",
+    "PROTOCOLS",
     "SLOT_PRESENCE",
     "GoalSpaceDensity",
     "MatchingReward",
@@ -19,6 +20,7 @@ __all__ = [
     "SMORLRelabeler",
     "SMORLReplayBuffer",
     "SubgoalComposer",
+    "arm_subgoal",
     "make_slot_transform",
     "make_smorl_env",
     "sample_slot_goals",
