@@ -1,51 +1,165 @@
-"""Write the README's "Measured" section from the committed files under benchmarks/results/.
+"""Write ``docs/results.md`` and the README's results table from ``benchmarks/results/``.
 
-Every figure in the README comes from this script, never from a hand-typed number::
+Every figure in the docs comes from this script, never from a hand-typed number::
 
-    python scripts/readme_results.py          # rewrite the section in README.md
-    python scripts/readme_results.py --check  # exit 1 if README.md is out of date
+    python scripts/results_docs.py              # rewrite docs/results.md and the README's table
+    python scripts/results_docs.py --check      # exit 1 if either is out of date
+    python scripts/results_docs.py --fix-paths  # machine paths in benchmarks/results -> $RUNS/...
 
-A result file that does not exist yet is listed as "not measured yet".
+A result file that does not exist yet is listed as "not measured yet". Each figure is printed
+with the host it ran on, read from the JSON's ``host`` record
+(:func:`torchrl_oc.utils.host.host_summary`); results written before that record existed show
+what they recorded (processor, threads, load, date), else "host not recorded".
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import math
+import re
+import subprocess
 import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 README = ROOT / "README.md"
-START, END = "<!-- results:start -->", "<!-- results:end -->"
+DOCS = ROOT / "docs" / "results.md"
+CLAIMS_START, CLAIMS_END = "<!-- claims:start -->", "<!-- claims:end -->"
 
+sys.path.insert(0, str(ROOT))
+from torchrl_oc.utils.host import host_summary  # noqa: E402
 
-#: The later hosts: a mark, the date ``benchmarks/object_discovery.py`` timed the slot-model
-#: training step on that host (``written`` in ``object_discovery.json`` or in its
-#: ``latency_history``), and the run roots (the ``--logdir`` folder under ``~/torchrl_oc_runs``)
-#: that ran there. Wall-clock figures of runs compare only within one host.
-LATER_HOSTS = (
-    ("†", "2026-12-20", ("cai_rl_v5", "cai_rl_v6", "smorl_v7", "smorl_v8")),
-    ("‡", "2026-12-21", ("cai_rl_v7", "smorl_v9")),
-    ("§", "2026-12-22", ("cai_rl_v8", "smorl_v10")),
+#: Absolute paths of the machines that ran things, and what they become in committed files:
+#: run folders are written relative to ``$RUNS`` (the user's run root, e.g.
+#: ``~/torchrl_oc_runs``), scratch folders relative to ``$TMPDIR``, the checkout relative to
+#: the repository root.
+MACHINE_PATHS = (
+    (re.compile(r"(?:/root|/home/[^/\s\"']+|~)/torchrl_oc_runs/"), "$RUNS/"),
+    (re.compile(r"/tmp/caiv6\b"), "$RUNS/caiv6"),  # a run root kept in /tmp
+    (re.compile(r"/tmp/"), "$TMPDIR/"),
+    (re.compile(r"\"/work/main/"), '"'),
+    (re.compile(r"\"/work/main\""), '"."'),
 )
+#: What no committed text file may hold (``tests/test_readme.py`` checks it).
+MACHINE_PATH = re.compile(r"(?<![\w.$])(?:/root/|/home/|/tmp/|/Users/|/work/|~/)")
 
 
-def _host_mark(command: str) -> str:
-    """`` †`` (etc.) for a run on one of :data:`LATER_HOSTS`, else ``""``."""
-    for mark, _, roots in LATER_HOSTS:
-        if any(f"/torchrl_oc_runs/{root}/" in command for root in roots):
-            return f" {mark}"
-    return ""
+def relative_paths(text: str) -> str:
+    """``text`` with the machine paths of :data:`MACHINE_PATHS` replaced.
 
-
-def _host_note(marks=None) -> str:
-    """Each later host's speed against the first one, from the same slot-training code.
-
-    ``marks``: the marks to explain (default: all of :data:`LATER_HOSTS` that were timed).
+    >>> relative_paths("--logdir /root/torchrl_oc_runs/cai_rl_v6/FetchPush/her/seed0")
+    '--logdir $RUNS/cai_rl_v6/FetchPush/her/seed0'
+    >>> relative_paths("--data-cache /tmp/G_cache")
+    '--data-cache $TMPDIR/G_cache'
     """
+    for pattern, replacement in MACHINE_PATHS:
+        text = pattern.sub(replacement, text)
+    return text
+
+
+def committed_text_files(*paths: Path) -> list[Path]:
+    """The git-tracked text files under ``paths`` (every file when git is unavailable)."""
+    try:
+        listed = subprocess.run(
+            ["git", "ls-files", "-z", "--", *map(str, paths)],
+            cwd=ROOT,
+            capture_output=True,
+            check=True,
+        ).stdout.decode()
+        files = [ROOT / name for name in listed.split("\0") if name]
+    except (OSError, subprocess.CalledProcessError):
+        files = [f for p in paths for f in ([p] if p.is_file() else p.rglob("*")) if f.is_file()]
+    return [f for f in files if f.exists() and b"\0" not in f.read_bytes()[:8192]]
+
+
+def fix_paths() -> list[Path]:
+    """Rewrite the machine paths in the committed text files under ``benchmarks/results``."""
+    changed = []
+    for path in committed_text_files(RESULTS):
+        text = path.read_text()
+        new = relative_paths(text)
+        if new != text:
+            path.write_text(new)
+            changed.append(path)
+    return changed
+
+
+#: The machines of the runs that recorded no host, named by the date
+#: ``benchmarks/object_discovery.py`` timed the slot-model training step on each (``written`` in
+#: ``object_discovery.json`` or its ``latency_history``), and their run roots (the ``--logdir``
+#: folder under ``$RUNS``). Runs under other roots ran on the first machine, where the committed
+#: slot encoder was trained. Wall-clock figures compare only within one machine.
+RUN_MACHINES = (
+    ("2026-12-20", ("cai_rl_v5", "cai_rl_v6", "smorl_v7", "smorl_v8")),
+    ("2026-12-21", ("cai_rl_v7", "smorl_v9")),
+    ("2026-12-22", ("cai_rl_v8", "smorl_v10")),
+)
+_RUN_ROOT = re.compile(r"\$RUNS/([^/\s]+)/")
+
+
+def _run_machine(command: str | None) -> str:
+    """``"machine of 2026-12-20"`` (etc.) for a run under one of :data:`RUN_MACHINES`' roots."""
+    found = _RUN_ROOT.search(command or "")
+    for date, roots in RUN_MACHINES:
+        if found and found.group(1) in roots:
+            return f"machine of {date}"
+    return "first machine"
+
+
+def _run_host(run: dict) -> str:
+    """The host cell of a training run: its ``host`` record, else the machine of its run root."""
+    if run.get("host"):
+        return host_summary(run["host"])
+    return f"not recorded ({_run_machine(run.get('command'))})"
+
+
+def _host(data: dict) -> str:
+    """One line on the host of a results JSON: :func:`host_summary` of its ``host`` record, or
+    what an older JSON recorded in ``machine`` (processor, threads, load) and its date."""
+    if data.get("host"):
+        return host_summary(data["host"])
+    machine = data.get("machine") if isinstance(data.get("machine"), dict) else {}
+    cpu = machine.get("cpu")  # a CPU model; ``processor`` is mostly the architecture
+    parts = []
+    if cpu:
+        parts.append(str(cpu))
+    elif machine.get("processor"):
+        parts.append(f"processor {machine['processor']}")
+    threads = next(
+        (
+            d[k]
+            for d in (machine, data)
+            for k in ("threads", "torch_threads", "default_torch_threads")
+            if isinstance(d.get(k), int)
+        ),
+        None,
+    )
+    if threads is not None:
+        parts.append(f"{threads} thread{'s' if threads != 1 else ''}")
+    load = machine.get("load_average", machine.get("load_avg_1min_start"))
+    if isinstance(load, list):
+        load = load[0] if load else None
+    if isinstance(load, (int, float)):
+        parts.append(f"load {load:.1f}")
+    date = data.get("date") or data.get("written")
+    if date:
+        parts.append(str(date)[:10])
+    if not parts:
+        return "host not recorded"
+    return ", ".join(parts) + ("" if cpu else "; CPU model not recorded")
+
+
+def _run(data: dict, key: str = "command") -> str:
+    """``"`command` (host: ...)"``: how a result was made and where, printed beside it."""
+    host = _host(data)
+    return f"`{data[key]}` ({host if host == 'host not recorded' else 'host: ' + host})"
+
+
+def _machines_note() -> str:
+    """Each machine's speed at the same slot-model training step, for the runs without a host."""
     data = _load("object_discovery.json") or {}
     pixel = data.get("results", {}).get("pixel_model", {})
     timed = {
@@ -53,19 +167,20 @@ def _host_note(marks=None) -> str:
         for e in data.get("latency_history", [])
     }
     timed[data.get("written")] = pixel.get("train_images_per_s_measured")
-    first = pixel.get("train_images_per_s_run")  # the training run, on the first host
-    notes = []
-    for mark, date, _ in LATER_HOSTS:
-        here = timed.get(date)
-        if (marks is None or mark in marks) and here and first:
-            notes.append(
-                f" Rows marked {mark} ran on a later host ({date}), on which the same slot-model "
-                f"training step ran {here / first:.1f}x as fast ({here:.0f} against {first:.0f} "
-                "images/s, `object_discovery.json`)."
-            )
-    if not notes:
+    first = pixel.get("train_images_per_s_run")  # the training run, on the first machine
+    notes = [
+        f"the machine of {date} ran it at {timed[date]:.0f}"
+        for date, _ in RUN_MACHINES
+        if timed.get(date)
+    ]
+    if not notes or not first:
         return ""
-    return "".join(notes) + " Compare wall-clock figures only within one host."
+    return (
+        "Runs that recorded no host are named by the machine they ran on (their run root): the "
+        f"same slot-model training step ran at {first:.0f} images/s on the first machine, "
+        + ", ".join(notes)
+        + " (`object_discovery.json`). Compare wall-clock figures only within one machine."
+    )
 
 
 def _latency_history(data: dict) -> str:
@@ -101,7 +216,7 @@ def influence_detection() -> list[str]:
         return _missing("influence_detection.json")
     lines = [
         "**Influence detection** (held-out transitions; paper values in parentheses), "
-        f"`{data['command']}`:",
+        f"{_run(data)}:",
         "",
         "| env | score | ROC-AUC | AP | best F1 |",
         "|---|---|---|---|---|",
@@ -135,7 +250,7 @@ def influence_detection_other_seeds() -> list[str]:
             f"{env} CAI AUC {r['metrics']['cai']['auc']:.3f} / AP {r['metrics']['cai']['ap']:.3f}"
             for env, r in data["envs"].items()
         ]
-        lines.append(f"- `{data['command']}`: " + "; ".join(parts) + ".")
+        lines.append(f"- {_run(data)}: " + "; ".join(parts) + ".")
     return ["Other seeds:", "", *lines, ""] if lines else []
 
 
@@ -146,7 +261,7 @@ def scoring_speed() -> list[str]:
     best, err = data["best"], data["bf16_vs_fp32"]
     memory = {row["dtype"]: row["peak_increase_mib"] for row in data["memory_100k_states"]}
     return [
-        f"**CAI scoring speed** (K=32, 4x256 tanh model, 2 CPU cores), `{data['command']}`: "
+        f"**CAI scoring speed** (K=32, 4x256 tanh model, 2 CPU cores), {_run(data)}: "
         f"fp32 {best['fp32']['best_states_per_s']:,.0f} states/s, "
         f"bf16 {best['bf16']['best_states_per_s']:,.0f} states/s "
         f"(goal {data['goal_states_per_s']:,}); bf16 vs fp32 score error max "
@@ -162,7 +277,7 @@ def env_throughput() -> list[str]:
     if data is None:
         return _missing("env_throughput.json")
     lines = [
-        f"**Env throughput** (one process, random actions), `{data['command']}`:",
+        f"**Env throughput** (one process, random actions), {_run(data)}:",
         "",
         "| env | obs | TorchRL steps/s | raw gymnasium steps/s | ratio |",
         "|---|---|---|---|---|",
@@ -183,6 +298,12 @@ def _fmt(value, spec: str = ".2f", none: str = "-") -> str:
     return none if value is None else format(value, spec)
 
 
+def _run_folder(run: dict) -> str:
+    """The run's folder name (its ``--logdir`` without the ``seed<k>``), else its variant."""
+    found = re.search(r"--logdir\s+(\S+)", run.get("command") or "")
+    return Path(found.group(1)).parent.name if found else run["variant"]
+
+
 def cai_rl() -> list[str]:
     data = _load("cai_rl/summary.json")
     if data is None:
@@ -193,9 +314,9 @@ def cai_rl() -> list[str]:
         + ", ".join(f"`{c}`" for c in data.get("commands", [data.get("command")]))
         + ":",
         "",
-        "| env | variant | seed | CAI model | targets | episodes | last success | best | to 0.6 "
-        "| to 0.9 | moved / lifted (last) | s / episode |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| env | run (preset) | seed | CAI model | targets | episodes | last success | best "
+        "| to 0.6 | to 0.9 | moved / lifted (last) | s / episode | host |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for run in data["runs"]:
         mult = run.get("cai_multiplier", -1)
@@ -214,12 +335,12 @@ def cai_rl() -> list[str]:
             f" of {run['target_episodes']} (partial)" if run["partial"] else ""
         )
         lines.append(
-            f"| {run['env']} | {run['variant']} | {run.get('seed', 0)} | {cai} | {targets} | "
+            f"| {run['env']} | {_run_folder(run)} | {run.get('seed', 0)} | {cai} | {targets} | "
             f"{episodes} | "
             f"{_fmt(run['last_success_rate'])} | {_fmt(run['best_success_rate'])} | "
             f"{_fmt(run['episodes_to_0.6'], '.0f')} | {_fmt(run['episodes_to_0.9'], '.0f')} | "
             f"{_fmt(run['last_object_moved'])} / {_fmt(run['last_object_lifted'])} | "
-            f"{_fmt(run['s_per_episode'])}{_host_mark(run['command'])} |"
+            f"{_fmt(run['s_per_episode'])} | {_run_host(run)} |"
         )
     lines += [
         "",
@@ -231,8 +352,9 @@ def cai_rl() -> list[str]:
         "release) or once per episode. "
         "_moved / lifted_: share of test episodes in which the object moved > 5 cm / rose > 5 cm. "
         "_s / episode_ is the run's wall-clock over its episodes (collection, updates, CAI model "
-        "training and rescoring, evaluation), measured while two or three runs shared the 2 cores."
-        + _host_note(),
+        "training and rescoring, evaluation), measured while two or three runs shared the 2 "
+        "cores. _run_: the run's folder under `benchmarks/results/cai_rl/<env>/`, the name of "
+        "the preset that reproduces it. " + _machines_note(),
         "",
     ]
     return lines
@@ -252,7 +374,7 @@ def cai_rl_eval(name: str = "cai_rl/FetchPickAndPlace/eval_200.json") -> list[st
     return [
         f"**More test episodes for the final checkpoints** ({data['episodes']} deterministic "
         f"episodes each, the same seeded envs for every run, success with its 95 % Wilson "
-        f"interval; `benchmarks/results/{name}`), `{data['command']}`: " + "; ".join(rows) + ".",
+        f"interval; `benchmarks/results/{name}`), {_run(data)}: " + "; ".join(rows) + ".",
         "",
     ]
 
@@ -276,7 +398,7 @@ def cai_episode_cost(name: str = "cai_rl_episode_cost.json") -> list[str]:
             f"it: {extra}; {data['torch_threads']} thread; the slice's phases projected to "
             f"{data['rounds'][-1]['runs']['current']['all']['projected_episodes']:,} episodes, "
             f"{'mean of ' if rounds > 1 else ''}{rounds} round{'s' if rounds > 1 else ''}, "
-            f"HER and CAI-all in the same run), `{data['command']}`: HER {her['total']:.2f} s "
+            f"HER and CAI-all in the same run), {_run(data)}: HER {her['total']:.2f} s "
             f"per episode, CAI-all {cai['total']:.2f} s = {cur['all_over_her']:.2f}x (goal <= "
             f"2x); CAI-all's largest phases: {phases}.",
             "",
@@ -301,7 +423,7 @@ def cai_episode_cost(name: str = "cai_rl_episode_cost.json") -> list[str]:
                 if has_detection
                 else ""
             )
-            + f", `{curve['command']}`:",
+            + f", {_run(dict(curve, date=data.get('date'), machine=data.get('machine')))}:",
             "",
             head,
             rule,
@@ -344,10 +466,7 @@ def cai_episode_cost_score_bf16() -> list[str]:
     for name in names:
         lines += cai_episode_cost(name)
     (fp32, bf16) = (data["summary_projected_s_per_episode"]["current"] for data in found)
-    marks = {
-        mark for mark, date, _ in LATER_HOSTS for data in found if data["date"].startswith(date)
-    }
-    where = f" on the {'/'.join(sorted(marks))} host" if marks else ""
+    where = f" on one machine ({found[0]['date'][:10]})" if found[0].get("date") else ""
     lines += [
         f"The two runs above ran one after the other{where}: bf16 scoring "
         f"(`--cai-score-bf16`, the model still trained in fp32) takes CAI-all's projected "
@@ -376,7 +495,7 @@ def sampler_speed() -> list[str]:
     return [
         f"**CAI-prioritized sampling** ({setup['episodes']:,} episodes x "
         f"{setup['steps_per_episode']} steps, batch {setup['batch_size']}, 1 thread), "
-        f"`{data['command']}`: sample {ms('cai_sample')} (uniform sampler {ms('random_sample')}); "
+        f"{_run(data)}: sample {ms('cai_sample')} (uniform sampler {ms('random_sample')}); "
         f"after a 50-step priority update (re-rank) {ms('cai_sample_after_update')}.",
         "",
     ]
@@ -399,7 +518,7 @@ def model_update(name: str = "cai_model_update.json", note: str = "") -> list[st
         f"**CAI model update** ({setup['model']}, batch {setup['batch_size']}, "
         f"{setup['steps']} steps on {setup['train_transitions']:,} FetchPickAndPlace "
         f"transitions, {data['threads']} thread, load {data['load_before'][0]:.1f} at the start), "
-        f"`{data['command']}`:{note}",
+        f"{_run(data)}:{note}",
         "",
         "| training | ms / update | held-out NLL | AUC / AP (fp32 scoring) | AUC / AP (bf16 scoring) |",
         "|---|---|---|---|---|",
@@ -577,11 +696,13 @@ def smorl() -> list[str]:
         "slots (`gt_`) or the committed slot encoder (`slots_`); "
         "average final object distance over evaluation episodes by sub-goal composition, against "
         "the passive policy on the same episodes; runs in `benchmarks/results/smorl/`), "
-        f"`{data['command']}`:",
+        f"`{data['command']}`; _run_ is the run's folder, the name of the preset that "
+        "reproduces it:",
         "",
-        "| run | action scale (m) | env steps | updates (batch, per env step) "
-        "| final distance / passive (last) | per evaluation | success | env steps/s | updates/s |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| run (preset) | action scale (m) | env steps | updates (batch, per env step) "
+        "| final distance / passive (last) | per evaluation | success | env steps/s | updates/s "
+        "| host |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for run in data["runs"]:
         steps = f"{run['env_steps']:,}" + (
@@ -596,7 +717,7 @@ def smorl() -> list[str]:
             f"{_fmt(run['last_ratio_to_passive'])} | {per_eval} | "
             f"{_fmt(run['last_success_rate'])} | {run['env_steps_per_s']:.1f} | "
             f"{run['updates_per_s']:.1f}{' (compiled)' if run.get('compiled') else ''}"
-            f"{_host_mark(run['command'])} |"
+            f" | {_run_host(run)} |"
         )
     runs = data["runs"]
     gt3 = _longest_run(runs, policy="attention", n_objects=3, eval_n_objects=3)
@@ -652,9 +773,7 @@ def smorl() -> list[str]:
         f"{verdict}; the paper trains 3-4 x 10^5 env steps.",
         "",
     ]
-    host = _host_note({_host_mark(run["command"]).strip() for run in runs})
-    if host:
-        lines += [host.strip(), ""]
+    lines += [_machines_note(), ""]
     visual = _longest_run(
         runs,
         representation="slots",
@@ -761,7 +880,8 @@ def smorl_final_evals() -> list[str]:
             continue
         steps = next(ev["checkpoint_env_steps"] for ev in evals if ev is not None)
         shown = ["-" if c is None else _ratio_with_error(c) for c in cells]
-        rows.append(f"| {run['name']} | {steps:,} | {shown[0]} | {shown[1]} |")
+        host = _host(next(ev for ev in evals if ev is not None))
+        rows.append(f"| {run['name']} | {steps:,} | {shown[0]} | {shown[1]} | {host} |")
     if not rows:
         return []
     return [
@@ -772,8 +892,8 @@ def smorl_final_evals() -> list[str]:
         "distance over the episodes, divided by the passive distance, where recorded):",
         "",
         "| run | checkpoint (env steps) | final distance / passive (success, episodes) "
-        "| the same, attempts held for H steps |",
-        "|---|---|---|---|",
+        "| the same, attempts held for H steps | host |",
+        "|---|---|---|---|---|",
         *rows,
         "",
     ]
@@ -813,7 +933,8 @@ def smorl_eval_traces() -> list[str]:
             f"{every['attempts']} | {first['goal_solved']:.2f} | {solved_later:.2f} | "
             f"{every['stalled']:.2f} | {every['arm_at_edge']:.2f} | {every['knocked_off']:.2f} | "
             f"{trace['pucks_solved_at_some_point']:.2f} / {trace['pucks_solved_at_end']:.2f} | "
-            f"{trace['pucks_at_rim_at_end']:.2f} | {trace['ratio_to_passive']:.2f} |"
+            f"{trace['pucks_at_rim_at_end']:.2f} | {trace['ratio_to_passive']:.2f} | "
+            f"{_host(trace)} |"
         )
     if not rows:
         return []
@@ -825,8 +946,8 @@ def smorl_eval_traces() -> list[str]:
         "| run | checkpoint (env steps) | episodes | attempts | 1st attempt solves its puck "
         "| later attempts solve theirs | stalled (goal puck moved < 5 mm) | arm ends at the "
         "gripper box's edge | knocks a solved puck off | pucks solved at some point / at the "
-        "end | pucks at a rim at the end | final / passive |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "end | pucks at a rim at the end | final / passive | host |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         *rows,
         "",
     ]
@@ -853,9 +974,7 @@ def smorl_compile() -> list[str]:
     return [
         f"**SMORL `--compile`** (`torch.compile` of the SAC loss forward; one update at batch "
         f"{data['results'][0]['batch_size']}, {data['n_objects']} objects, eager and compiled "
-        f"alternated, one other job on the 2 cores), `{data['command']}`: "
-        + "; ".join(parts)
-        + ".",
+        f"alternated, one other job on the 2 cores), {_run(data)}: " + "; ".join(parts) + ".",
         "",
     ]
 
@@ -877,7 +996,7 @@ def smorl_bf16() -> list[str]:
         f"{'compiled ' if data['results'][0]['compiled'] else ''}update, {data['n_objects']} "
         f"objects, fp32 and bf16 alternated, one other job on the 2 cores; off by default: on 1 "
         f"object the critic of the bf16 run diverged where fp32 learned to push, see the `_bf16` "
-        f"run in the SMORL table), `{data['command']}`: " + "; ".join(parts) + ".",
+        f"run in the SMORL table), {_run(data)}: " + "; ".join(parts) + ".",
         "",
     ]
 
@@ -948,51 +1067,348 @@ def _longest_run(runs: list[dict], **match) -> dict | None:
     return max(found, key=lambda r: r["updates"], default=None)
 
 
+def _seed_stats(name: str) -> dict | None:
+    """The multi-seed statistics (``iqm``, ``iqm_ci``, ``per_seed``) of run group ``name`` in a
+    committed ``seeds.json`` (:func:`torchrl_oc.metrics.seeds.seed_statistics`), if any."""
+    for path in sorted(RESULTS.rglob("seeds.json")):
+        stack = [((), json.loads(path.read_text()))]
+        while stack:
+            keys, node = stack.pop()
+            if isinstance(node, dict):
+                if "iqm" in node and "iqm_ci" in node and name in keys:
+                    return node
+                stack += [((*keys, str(k)), v) for k, v in node.items()]
+    return None
+
+
+def _per_seed(values: dict[int, float]) -> str:
+    """``"0.98, 0.38 (seeds 0, 1)"``: one final value per seed."""
+    seeds = sorted(values)
+    return (
+        ", ".join(f"{values[s]:.2f}" for s in seeds)
+        + f" (seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))})"
+    )
+
+
+def _iqm(stats: dict) -> str:
+    low, high = stats["iqm_ci"]
+    return f"IQM {stats['iqm']:.2f} [{low:.2f}, {high:.2f}] over {stats['n_seeds']} seeds"
+
+
+def _cai_runs(name: str, env: str = "FetchPickAndPlace") -> list[dict]:
+    data = _load("cai_rl/summary.json") or {"runs": []}
+    return [r for r in data["runs"] if r["env"] == env and _run_folder(r) == name]
+
+
+def _cai_success(name: str) -> str:
+    """Success of preset ``name`` at its last evaluation, over its seeds (IQM where recorded)."""
+    stats = _seed_stats(name)
+    if stats is not None:
+        return _iqm(stats)
+    runs = _cai_runs(name)
+    if not runs:
+        return "not run yet"
+    episodes = {r["episodes"] for r in runs}
+    at = f"{min(episodes):,}" + ("" if len(episodes) == 1 else f"-{max(episodes):,}")
+    best = max(r["best_success_rate"] for r in runs)
+    return (
+        f"{_per_seed({r['seed']: r['last_success_rate'] for r in runs})} at {at} episodes"
+        f"{' (partial)' if any(r['partial'] for r in runs) else ''}; best {best:.2f}"
+    )
+
+
+def _eval_200(variant: str) -> str:
+    data = _load("cai_rl/FetchPickAndPlace/eval_200.json") or {"runs": []}
+    for r in data["runs"]:
+        if r["variant"] == variant:
+            low, high = r["success_95ci"]
+            return f"{r['success_rate']:.3f} [{low:.2f}, {high:.2f}]"
+    return "-"
+
+
+def _cai_command(name: str) -> str:
+    return f"`python examples/cai_ddpg_her.py --preset {name} --seed K`"
+
+
+def _smorl_command(name: str) -> str:
+    return f"`python examples/smorl.py --preset {name} --seed K`"
+
+
+def _smorl_run(name: str) -> dict | None:
+    data = _load("smorl/summary.json") or {"runs": []}
+    return next((r for r in data["runs"] if r["name"] == name), None)
+
+
+def _smorl_ratio(name: str) -> str:
+    """Final distance / passive of SMORL preset ``name``: the larger evaluation where there is
+    one (ratio ± SE), else the run's last evaluation."""
+    stats = _seed_stats(name)
+    if stats is not None:
+        return _iqm(stats)
+    run = _smorl_run(name)
+    if run is None:
+        return "not run yet"
+    ood = _load(f"smorl/{name}/seed{run['seed']}/ood.json") or {"results": {}}
+    ev = ood["results"].get(str(run["n_objects"]))
+    if ev is not None:
+        return (
+            f"{_ratio_with_error(ev)} at {ood['checkpoint_env_steps']:,} env steps "
+            f"(seed {run['seed']})"
+        )
+    return (
+        f"{run['last_ratio_to_passive']:.2f} at {run['env_steps']:,} env steps "
+        f"(seed {run['seed']}, {run['eval_episodes']} episodes)"
+    )
+
+
+def _detection(env: str) -> tuple[str, str]:
+    """(paper, ours) CAI AUC / AP / F1 on ``env`` from ``influence_detection*.json``."""
+    data = _load("influence_detection.json")
+    if data is None:
+        return "-", "not measured yet"
+    result = data["envs"][env]
+    paper = result.get("paper_table1_auc_ap_f1", {}).get("cai")
+    m = result["metrics"]["cai"]
+    ours = f"AUC {m['auc']:.3f}, AP {m['ap']:.3f}, F1 {m['f1']:.3f} (seed 0"
+    for path in sorted(RESULTS.glob("influence_detection_seed*/influence_detection.json")):
+        other = json.loads(path.read_text())
+        o = other["envs"][env]["metrics"]["cai"]
+        ours += f"; seed {other.get('seed', path.parent.name[-1])}: AUC {o['auc']:.3f}, AP {o['ap']:.3f}"
+    shown = "-" if paper is None else "AUC {:.2f}, AP {:.2f}, F1 {:.2f}".format(*paper)
+    return shown, ours + ")"
+
+
+def _intrinsic(name: str = "intrinsic-first8-m1-spectral") -> str:
+    path = RESULTS / "cai_rl" / "FetchPickAndPlace" / name / "seed0" / "progress.csv"
+    if not path.exists():
+        return "not run yet"
+    with path.open() as f:
+        rows = list(csv.DictReader(f))
+    at = next((r for r in rows if int(r["episodes"]) >= 2000), rows[-1])
+    last = rows[-1]
+    return (
+        f"moved {float(at['object_moved']):.2f}, lifted {float(at['object_lifted']):.2f} at "
+        f"{int(at['episodes']):,} episodes; moved {float(last['object_moved']):.2f}, lifted "
+        f"{float(last['object_lifted']):.2f} at {int(last['episodes']):,}, where the run "
+        "stopped (seed 0)"
+    )
+
+
+def _ood() -> str:
+    two, one = _smorl_run("gt_attention_2obj_70k"), _smorl_run("gt_attention_1obj_80k")
+    ood = _load("smorl/gt_attention_2obj_70k/seed0/ood.json")
+    if two is None or one is None or ood is None:
+        return "not run yet"
+    on_one = ood["results"]["1"]
+    return (
+        f"2-object policy on 1 object {on_one['ratio_to_passive']:.2f} of passive "
+        f"({on_one['eval_episodes']} episodes); the 1-object policy "
+        f"{one['last_ratio_to_passive']:.2f} (seed 0)"
+    )
+
+
+def _discovery() -> str:
+    pixel = _load("object_discovery.json")
+    if pixel is None:
+        return "not measured yet"
+    res = pixel["results"]
+    parts = [f"pixel model {res['pixel_model']['fg_ari']:.3f}"]
+    for name in ("dinosaur", "video"):
+        data = _load(f"object_discovery_{name}.json")
+        if data is not None:
+            parts.append(f"{data['model']} {data['results'][data['results_key']]['fg_ari']:.3f}")
+    return (
+        "image FG-ARI on the committed easy scene: "
+        + ", ".join(parts)
+        + f" (block pattern {res['block_pattern']['fg_ari']:.3f})"
+    )
+
+
+def claims() -> list[str]:
+    """The README's "Reproduce the papers" table: a row per headline claim of REFERENCE.md."""
+    pnp_paper, pnp = _detection("FetchPickAndPlace")
+    slide_paper, slide = _detection("Slide1D")
+    detect = "`python benchmarks/influence_detection.py [--seed K]`"
+    rows = [
+        # claim, the paper's figure (REFERENCE.md, sections 1-3), ours, the command
+        ("CAI: influence detection, FetchPickAndPlace", pnp_paper, pnp, detect),
+        ("CAI: influence detection, 1-D slide", slide_paper, slide, detect),
+        (
+            "DDPG+HER reaches 95 % success (FetchPickAndPlace)",
+            "~30,000 episodes",
+            _cai_success("her-per-update-targets"),
+            _cai_command("her-per-update-targets"),
+        ),
+        (
+            "CAI-all reaches 95 % success",
+            "~3,000 episodes (10x fewer)",
+            _cai_success("all-cheap-m0.25-first8")
+            + "; with bf16 scoring "
+            + _cai_success("all-cheap-m0.25-first8-score-bf16"),
+            _cai_command("all-cheap-m0.25-first8"),
+        ),
+        (
+            "CAI-bonus: sample efficiency over HER",
+            "~2x; to 60 % 4x faster than lambda = 0",
+            _cai_success("bonus-cheap-m0.25-first8")
+            + f"; 200 more test episodes {_eval_200('bonus')} against HER's {_eval_200('her')}",
+            _cai_command("bonus-cheap-m0.25-first8"),
+        ),
+        (
+            "CAI-act: sample efficiency over HER",
+            "~2x",
+            _cai_success("act-cheap-m0.25-first8-score-bf16")
+            + f"; 200 more test episodes {_eval_200('act')}",
+            _cai_command("act-cheap-m0.25-first8-score-bf16"),
+        ),
+        (
+            "CAI-P: over HER and PER",
+            "~4x over HER; 1.5-2.5x faster than PER to 60 %",
+            _cai_success("prio-cheap-m0.25-first8")
+            + f"; 200 more test episodes {_eval_200('prio')}; PER "
+            + _cai_success("per"),
+            _cai_command("prio-cheap-m0.25-first8"),
+        ),
+        (
+            "Intrinsic CAI only: moves, then lifts the object",
+            "moves it ~80 % of the time after 2,000 episodes; lifts after ~4,000",
+            _intrinsic(),
+            _cai_command("intrinsic-first8-m1-spectral"),
+        ),
+        (
+            "SMORL (ground truth) rearranges 3 objects (final distance / passive)",
+            "solves 3-4 objects",
+            _smorl_ratio("gt_attention_3obj_reachable_rimclamp_150k"),
+            _smorl_command("gt_attention_3obj_reachable_rimclamp_150k"),
+        ),
+        (
+            "Flat SAC+HER struggles at 3 objects",
+            "matches SMORL at 2, struggles at 3, passive at 4",
+            _smorl_ratio("gt_flat_3obj_reachable_rimclamp_150k"),
+            _smorl_command("gt_flat_3obj_reachable_rimclamp_150k"),
+        ),
+        (
+            "SMORL from images, 2 objects",
+            "beats RIG and Skew-Fit, below ground truth",
+            _smorl_ratio("slots_attention_2obj_rimclamp_objects_perobject_hold20_scalornet_150k")
+            + "; ground truth "
+            + _smorl_ratio("gt_attention_2obj_70k"),
+            _smorl_command("slots_attention_2obj_rimclamp_objects_perobject_hold20_scalornet_150k"),
+        ),
+        (
+            "SMORL out of distribution: trained on 2 objects, run on 1",
+            "as good as a policy trained on 1",
+            _ood(),
+            _smorl_command("gt_attention_2obj_70k")
+            + ", then `python benchmarks/smorl_eval_ood.py RUN_DIR`",
+        ),
+        (
+            "DINOSAUR / VideoSAUR: feature reconstruction finds objects",
+            "MOVi-E video FG-ARI 73.9 (VideoSAUR); not reproducible here (no datasets)",
+            _discovery(),
+            "`python benchmarks/object_discovery.py`",
+        ),
+    ]
+    return [
+        CLAIMS_START,
+        "",
+        "| claim | paper | ours | command |",
+        "|---|---|---|---|",
+        *(f"| {claim} | {paper} | {ours} | {command} |" for claim, paper, ours, command in rows),
+        "",
+        CLAIMS_END,
+    ]
+
+
+#: docs/results.md: a heading per topic and the sections under it.
+TOPICS = (
+    (
+        "Causal action influence",
+        (
+            influence_detection,
+            influence_detection_other_seeds,
+            scoring_speed,
+            model_update,
+            variance_head,
+            sampler_speed,
+        ),
+    ),
+    (
+        "CAI in RL",
+        (
+            cai_rl,
+            cai_rl_eval,
+            cai_episode_cost,
+            cai_episode_cost_cheap,
+            cai_episode_cost_m05,
+            cai_episode_cost_first8,
+            cai_episode_cost_score_bf16,
+        ),
+    ),
+    ("Object discovery", (object_discovery,)),
+    (
+        "SMORL",
+        (smorl, slot_matching, smorl_final_evals, smorl_eval_traces, smorl_compile, smorl_bf16),
+    ),
+    ("Environments", (env_throughput,)),
+)
+
+
 def render() -> str:
-    lines = [START, ""]
-    for section in (
-        influence_detection,
-        influence_detection_other_seeds,
-        scoring_speed,
-        model_update,
-        variance_head,
-        sampler_speed,
-        cai_rl,
-        cai_rl_eval,
-        cai_episode_cost,
-        cai_episode_cost_cheap,
-        cai_episode_cost_m05,
-        cai_episode_cost_first8,
-        cai_episode_cost_score_bf16,
-        object_discovery,
-        smorl,
-        slot_matching,
-        smorl_final_evals,
-        smorl_eval_traces,
-        smorl_compile,
-        smorl_bf16,
-        env_throughput,
-    ):
-        lines += section()
-    lines.append(END)
-    return "\n".join(lines)
+    """The whole of ``docs/results.md``."""
+    lines = [
+        "# Measured results",
+        "",
+        "<!-- generated by python scripts/results_docs.py from benchmarks/results/: do not edit -->",
+        "",
+        "Every figure below is read from a committed file under `benchmarks/results/`, written by "
+        "the `benchmarks/` script named beside it, with the host it ran on. Run folders are "
+        "written relative to `$RUNS`, the folder that holds your runs (for example `runs`). "
+        "The history of each topic (what was tried, and why) is in "
+        "`benchmarks/results/<topic>/README.md`.",
+        "",
+    ]
+    for title, sections in TOPICS:
+        lines += [f"## {title}", ""]
+        for section in sections:
+            lines += section()
+    while lines[-1] == "":
+        lines.pop()
+    return "\n".join(lines) + "\n"
+
+
+def _replace_block(text: str, start: str, end: str, block: list[str], name: str) -> str:
+    if start not in text or end not in text:
+        sys.exit(f"{name} lacks the {start} ... {end} markers")
+    head, rest = text.split(start, 1)
+    _, tail = rest.split(end, 1)
+    return head + "\n".join(block) + tail
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--check", action="store_true", help="fail if README.md is stale")
+    parser.add_argument("--check", action="store_true", help="fail if the docs are stale")
+    parser.add_argument(
+        "--fix-paths", action="store_true", help="rewrite machine paths in benchmarks/results"
+    )
     args = parser.parse_args()
-    text = README.read_text()
-    if START not in text or END not in text:
-        sys.exit(f"README.md lacks the {START} ... {END} markers")
-    head, rest = text.split(START, 1)
-    _, tail = rest.split(END, 1)
-    new = head + render() + tail
+    if args.fix_paths:
+        for path in fix_paths():
+            print(f"rewrote {path.relative_to(ROOT)}")
+    readme = README.read_text()
+    outputs = {
+        README: _replace_block(readme, CLAIMS_START, CLAIMS_END, claims(), "README.md"),
+        DOCS: render(),
+    }
+    stale = [p for p, new in outputs.items() if not p.exists() or p.read_text() != new]
     if args.check:
-        if new != text:
-            sys.exit("README.md's Measured section is stale: run python scripts/readme_results.py")
+        if stale:
+            names = " and ".join(str(p.relative_to(ROOT)) for p in stale)
+            sys.exit(f"{names} out of date: run python scripts/results_docs.py")
         return
-    README.write_text(new)
+    for path in stale:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(outputs[path])
 
 
 if __name__ == "__main__":
