@@ -229,6 +229,10 @@ class MultiObjectRearrangeEnv(EnvBase):
             sampled, centred on the table. Default ``(0.15, 0.25)``; at most
             ``(0.215, 0.315)`` (the pucks stay on the table), and large enough for the pucks.
         action_scale: metres of gripper motion per unit action, > 0 (Fetch: 0.05).
+        n_substeps: MuJoCo steps of 0.002 s per control step, >= 1 (default 20, Fetch's
+            0.04 s). The SMORL release's Sawyer steps 50 (0.1 s), so the gripper reaches its
+            target more slowly. Resets drive the arm with 20, so starts are the same for any
+            value; observation velocities are scaled by the control period.
         control_labels: write ground-truth per-object control labels ``control_key`` ([N]
             bool) and gripper-puck contacts ``contact_key`` ([N] bool), by counterfactual
             simulation like :class:`torchrl_oc.envs.control_labels.CounterfactualControlWrapper`
@@ -303,6 +307,7 @@ class MultiObjectRearrangeEnv(EnvBase):
         terminate_on_success: bool = False,
         object_range: tuple[float, float] = (0.15, 0.25),
         action_scale: float = 0.05,
+        n_substeps: int = 20,
         control_labels: bool = False,
         control_tol: float = 1e-6,
         control_gate_distance: float | None = 0.2,
@@ -351,6 +356,7 @@ class MultiObjectRearrangeEnv(EnvBase):
             "min_goal_distance", min_goal_distance, non_negative=True, unit="(metres)"
         )
         action_scale = check_number("action_scale", action_scale, positive=True, unit="(metres)")
+        n_substeps = check_int("n_substeps", n_substeps, minimum=1)
         camera_zoom = check_number("camera_zoom", camera_zoom, positive=True, unit="(a factor)")
         rim_range = self._check_rim_range(rim_range)
         object_range = self._check_object_range(object_range, rim_range)
@@ -420,6 +426,9 @@ class MultiObjectRearrangeEnv(EnvBase):
             scene_seed=scene_seed,
         )
         self.sim.keep_pucks_inside_rims = bool(rim_clamp)
+        #: substeps per control step (resets keep the sim's 20, see ``_reset``)
+        self.n_substeps = n_substeps
+        self.sim.n_substeps, self.sim.dt = n_substeps, n_substeps * self.sim.model.opt.timestep
         self.hand_range = hand_range
         self.rim_range = rim_range
         if camera_zoom != 1.0:
@@ -731,7 +740,9 @@ class MultiObjectRearrangeEnv(EnvBase):
             start, self._goal, hand = layout
             if self.sim.look is not None:
                 self.sim.draw_look(self._look_rng)
+            self.sim.n_substeps = 20  # the arm is driven to its start as with Fetch's period
             self.sim.reset(start, hand_xy=None if self.hand_start == "fixed" else hand)
+            self.sim.n_substeps = self.n_substeps
             self._chained = 0
         self._truncated = False
         self._steps = 0
