@@ -231,6 +231,17 @@ def influence_detection() -> list[str]:
             lines.append(f"| {env} | {score} | " + " | ".join(cells) + " |")
     lines.append("")
     for env, result in data["envs"].items():
+        check = result.get("label_validation")
+        if check:
+            lines.append(
+                f"- {env} control labels ({check['episodes']} episodes, {check['transitions']} "
+                f"transitions, gate off, tol 0): the smallest non-zero spread of the object's "
+                f"next position is {check['min_nonzero_spread_m']:.1e} m (the default `tol` lies "
+                f"below it), the largest gripper-object distance of a controlled step "
+                f"{check['max_gripper_object_distance_when_spread_nonzero_m']:.3f} m (the "
+                "default `gate_distance` lies above it)."
+            )
+    for env, result in data["envs"].items():
         err = result.get("bf16_vs_fp32_score_abs_error")
         if err:
             lines.append(
@@ -1111,9 +1122,11 @@ def _cai_success(name: str) -> str:
     episodes = {r["episodes"] for r in runs}
     at = f"{min(episodes):,}" + ("" if len(episodes) == 1 else f"-{max(episodes):,}")
     best = max(r["best_success_rate"] for r in runs)
+    reached = sum(r["episodes_to_0.9"] is not None for r in runs)
     return (
         f"{_per_seed({r['seed']: r['last_success_rate'] for r in runs})} at {at} episodes"
-        f"{' (partial)' if any(r['partial'] for r in runs) else ''}; best {best:.2f}"
+        f"{' (partial)' if any(r['partial'] for r in runs) else ''}; best {best:.2f}; "
+        f"0.9 reached on {reached} of {len(runs)}"
     )
 
 

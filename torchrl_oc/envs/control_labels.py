@@ -11,8 +11,8 @@ so a TorchRL info reader turns them into ``("next", "control")`` and ``("next", 
 Restoring uses :func:`mujoco.mj_copyData` into a preallocated :class:`mujoco.MjData`: Fetch envs
 read body positions (``xpos``) left over from the last ``mj_step`` (they lag the integrated
 ``qpos`` by one substep) when they place the mocap target, so a ``mj_setState`` +
-``mj_forward`` restore changes the real step (measured: up to 4.5e-3 in the observation);
-copying the whole ``MjData`` makes the real step bit-identical to an unwrapped env's.
+``mj_forward`` restore changes the real step; copying the whole ``MjData`` makes the real step
+bit-identical to an unwrapped env's (a test checks it).
 
 Examples:
     >>> import torchrl_oc  # noqa: F401  (imports torchrl before mujoco)
@@ -81,13 +81,12 @@ class CounterfactualControlWrapper(gym.Wrapper):
             ``num_actions`` is smaller, the first ``num_actions`` in a fixed order; if larger,
             uniform random actions are added); ``"random"`` draws ``num_actions`` uniform
             actions once, with ``seed``.
-        tol: spread (metres) above which the object is counted as controlled. The default
-            1e-6 m sits in the gap between the spread when nothing can reach the object
-            (exactly 0 measured: the simulation is deterministic) and the smallest spread of a
-            real interaction (2.8e-4 m measured on FetchPickAndPlace; ``label_validation`` in
-            ``benchmarks/results/influence_detection.json``).
-        gate_distance: see above, metres; ``None`` disables the gate. The largest
-            gripper-object distance of a controlled step measured was 0.135 m.
+        tol: spread (metres) above which the object is counted as controlled. When nothing
+            can reach the object the spread is exactly 0 (the simulation is deterministic), so
+            the default 1e-6 m only has to lie below the smallest spread of a real
+            interaction (``label_validation`` in ``benchmarks/results/influence_detection.json``).
+        gate_distance: see above, metres; ``None`` disables the gate. The default must exceed
+            the largest gripper-object distance of a controlled step (``label_validation``).
         object_site: site whose position is the object's state.
         object_geom: the object's geom (for contacts).
         contact_bodies: bodies whose geoms count as the gripper for ``info["contact"]``.

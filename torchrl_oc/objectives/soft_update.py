@@ -15,9 +15,9 @@ class FlatSoftUpdate(SoftUpdate):
     Polyak averaging of target networks (Lillicrap et al. 2016, https://arxiv.org/abs/1509.02971):
     ``target <- eps * target + (1 - eps) * online`` (``eps = 1 - tau``). torchrl 0.14's
     ``SoftUpdate.step`` rebuilds ``.data`` tensordicts of the source and target parameters at
-    every call before the one ``_foreach_lerp_`` per network that does the work (~3 ms per call
-    on these CPUs against ~0.2 ms for the lerp); the DDPG of the CAI agents and SMORL's SAC call
-    it after every update. The lists hold the parameters' own tensors, which optimisers and
+    every call before the one ``_foreach_lerp_`` per network that does the work, and that
+    rebuild costs many times the lerp; the DDPG of the CAI agents and SMORL's SAC call it after
+    every update. The lists hold the parameters' own tensors, which optimisers and
     ``load_state_dict`` update in place, so they stay valid; they are built at the first
     :meth:`step`. Construct it as ``SoftUpdate`` (``eps=`` or ``tau=``).
 
