@@ -50,23 +50,34 @@ def interval_estimates(
     """
     library, metrics = _rliable()
     point, interval = {}, {}
-    for name, values in scores.items():
-        values = np.asarray(values, dtype=float)
-        if values.ndim != 2 or values.shape[0] < 1:
-            raise ValueError(f"scores[{name!r}] must be [seeds, points], got shape {values.shape}")
-        if not np.isfinite(values).all():
-            raise ValueError(f"scores[{name!r}] holds non-finite values: {values.tolist()}")
-        columns = {f"{name}/{j}": values[:, j : j + 1] for j in range(values.shape[1])}
-        pe, ie = library.get_interval_estimates(
-            columns,
-            lambda x: np.array([metrics.aggregate_iqm(x)]),
-            reps=reps,
-            confidence_interval_size=confidence,
-            random_state=np.random.RandomState(seed),
-        )
-        point[name] = np.array([pe[k][0] for k in columns])
-        interval[name] = np.stack([ie[k][:, 0] for k in columns], axis=1)
+    # rliable 1.2's StratifiedBootstrap.update_indices draws from the global ``np.random`` and
+    # ignores its ``random_state``: seed the global RNG here, and put its state back afterwards
+    global_state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        for name, values in scores.items():
+            _one(library, metrics, name, values, reps, confidence, point, interval)
+    finally:
+        np.random.set_state(global_state)
     return point, interval
+
+
+def _one(library, metrics, name, values, reps, confidence, point, interval) -> None:
+    """IQM and interval of each column of one group ``[seeds, points]``, into point/interval."""
+    values = np.asarray(values, dtype=float)
+    if values.ndim != 2 or values.shape[0] < 1:
+        raise ValueError(f"scores[{name!r}] must be [seeds, points], got shape {values.shape}")
+    if not np.isfinite(values).all():
+        raise ValueError(f"scores[{name!r}] holds non-finite values: {values.tolist()}")
+    columns = {f"{name}/{j}": values[:, j : j + 1] for j in range(values.shape[1])}
+    pe, ie = library.get_interval_estimates(
+        columns,
+        lambda x: np.array([metrics.aggregate_iqm(x)]),
+        reps=reps,
+        confidence_interval_size=confidence,
+    )
+    point[name] = np.array([pe[k][0] for k in columns])
+    interval[name] = np.stack([ie[k][:, 0] for k in columns], axis=1)
 
 
 def seed_statistics(

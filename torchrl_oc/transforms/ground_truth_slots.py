@@ -18,6 +18,8 @@ from tensordict.utils import NestedKey
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import Transform
 
+from torchrl_oc.utils.tensordict import set_child
+
 __all__ = ["GroundTruthSlots"]
 
 #: most pucks of MultiObjectRearrange (one colour each)
@@ -181,7 +183,7 @@ class GroundTruthSlots(Transform):
         )
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        next_tensordict.set(self.slots_key, self.slots(next_tensordict))
+        set_child(next_tensordict, self.slots_key, self.slots(next_tensordict))
         return next_tensordict
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -40,6 +40,7 @@ from torchrl.data import Bounded, Categorical, Composite, TensorSpec, Unbounded
 from torchrl.envs.transforms import Transform
 
 from torchrl_oc.modules.slot_checkpoint import load_slot_model
+from torchrl_oc.utils.tensordict import set_child
 
 __all__ = ["SlotEncoderTransform", "slot_spread", "slot_what", "slot_where"]
 
@@ -605,7 +606,7 @@ class SlotEncoderTransform(Transform):
         for in_key, out_key in zip(self.in_keys, self.out_keys):
             pixels = self._get_pixels(next_tensordict, in_key)
             if pixels is not None:
-                next_tensordict.set(out_key, self._encode(in_key, pixels))
+                set_child(next_tensordict, out_key, self._encode(in_key, pixels))
         return next_tensordict
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -631,7 +632,7 @@ class SlotEncoderTransform(Transform):
                     batch = pixels.shape[:-3]
                     same = (old_pixels == pixels).reshape(*batch, -1).all(-1)
                     if bool(same.all()):
-                        next_tensordict.set(out_key, old_slots.clone())
+                        set_child(next_tensordict, out_key, old_slots.clone())
                         continue
                     if bool(same.any()):  # re-encode the changed images only
                         slots = old_slots.clone()
@@ -640,9 +641,9 @@ class SlotEncoderTransform(Transform):
                         slots[changed] = self._encode(in_key, pixels[changed], sub_prev).to(
                             slots.device
                         )
-                        next_tensordict.set(out_key, slots)
+                        set_child(next_tensordict, out_key, slots)
                         continue
-            next_tensordict.set(out_key, self._encode(in_key, pixels, prev))
+            set_child(next_tensordict, out_key, self._encode(in_key, pixels, prev))
         return next_tensordict
 
     def _reset_mask(self, tensordict: TensorDictBase | None, batch: torch.Size):
@@ -666,14 +667,14 @@ class SlotEncoderTransform(Transform):
             reset = self._reset_mask(tensordict, batch)
             prev = tensordict.get(out_key, None) if tensordict is not None else None
             if reset is None or prev is None or bool(reset.all()) or not batch:
-                tensordict_reset.set(out_key, self._encode(in_key, pixels))
+                set_child(tensordict_reset, out_key, self._encode(in_key, pixels))
                 continue
             # partial reset of a batched env: re-encode the reset entries only
             slots = prev.clone()
             if reset.any():
                 reset = reset.to(pixels.device)
                 slots[reset.to(slots.device)] = self._encode(in_key, pixels[reset]).to(slots.device)
-            tensordict_reset.set(out_key, slots)
+            set_child(tensordict_reset, out_key, slots)
         return tensordict_reset
 
     # -- specs ----------------------------------------------------------------------------

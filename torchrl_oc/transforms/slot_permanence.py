@@ -18,6 +18,8 @@ from tensordict.utils import NestedKey
 from torchrl.data import Categorical, Composite, TensorSpec
 from torchrl.envs import Transform
 
+from torchrl_oc.utils.tensordict import set_child
+
 __all__ = ["SlotPermanence"]
 
 
@@ -132,7 +134,7 @@ class SlotPermanence(Transform):
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         prev = self._slots(tensordict, "current")
         cur = self._slots(next_tensordict, "next")
-        next_tensordict.set(self.slots_key, self.hold(prev, cur))
+        set_child(next_tensordict, self.slots_key, self.hold(prev, cur))
         return next_tensordict
 
     def _reset(
