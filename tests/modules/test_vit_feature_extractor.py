@@ -83,3 +83,57 @@ def test_bad_input_is_named():
         extractor(torch.zeros(2, 3, 32, 32, dtype=torch.uint8))
     with pytest.raises(ValueError, match="multiples of patch_size"):
         ViTFeatureExtractor.build(30, patch_size=8)
+
+
+DINO = "vit_small_patch16_224.dino"
+
+
+def _timm_vit(**kwargs):
+    import timm
+
+    torch.manual_seed(1)
+    return timm.create_model(
+        DINO, pretrained=False, num_classes=0, global_pool="", depth=1, **kwargs
+    )
+
+
+def test_from_timm_loads_a_local_dino_checkpoint(tmp_path):
+    vit = _timm_vit(img_size=64)
+    path = tmp_path / "dino.pth"
+    # DINO's training-checkpoint layout: the teacher, keys under module.backbone.
+    torch.save({"teacher": {f"module.backbone.{k}": v for k, v in vit.state_dict().items()}}, path)
+    extractor = ViTFeatureExtractor.from_timm(DINO, path, image_size=64, depth=1)
+    for (name, a), b in zip(extractor.vit.state_dict().items(), vit.state_dict().values()):
+        assert torch.equal(a, b), name
+    x = torch.rand(2, 3, 64, 64)
+    mean = torch.tensor([0.485, 0.456, 0.406]).view(-1, 1, 1)
+    std = torch.tensor([0.229, 0.224, 0.225]).view(-1, 1, 1)
+    vit.eval()
+    with torch.no_grad():
+        t = vit.norm_pre(vit._pos_embed(vit.patch_embed((x - mean) / std)))
+        reference = vit.blocks[0](t)[:, vit.num_prefix_tokens :]
+    assert torch.allclose(extractor(x), reference, atol=1e-5)
+    assert extractor.feature_dim == 384 and extractor.grid_size == (4, 4)
+    assert not any(p.requires_grad for p in extractor.parameters())
+
+
+def test_from_timm_resamples_a_224_checkpoint_and_reads_safetensors(tmp_path):
+    from safetensors.torch import save_file
+
+    vit = _timm_vit()  # 224 x 224: a 14 x 14 position embedding
+    path = tmp_path / "model.safetensors"
+    save_file({k: v.contiguous() for k, v in vit.state_dict().items()}, str(path))
+    extractor = ViTFeatureExtractor.from_timm(DINO, path, image_size=64, depth=1, features="keys")
+    assert extractor.vit.pos_embed.shape == (1, 1 + 16, 384)
+    qkv = extractor.vit.blocks[0].attn.qkv.weight
+    assert torch.equal(qkv, vit.blocks[0].attn.qkv.weight)
+    assert extractor(torch.rand(1, 3, 64, 64)).shape == (1, 16, 384)
+
+
+def test_from_timm_rejects_a_checkpoint_of_another_model(tmp_path):
+    path = tmp_path / "other.pth"
+    torch.save(_extractor().vit.state_dict(), path)  # embed_dim 32, not 384
+    with pytest.raises(ValueError, match="does not fit this ViT"):
+        ViTFeatureExtractor.from_timm(DINO, path, image_size=64, depth=1)
+    with pytest.raises(FileNotFoundError):
+        ViTFeatureExtractor.from_timm(DINO, tmp_path / "none.pth", depth=1)

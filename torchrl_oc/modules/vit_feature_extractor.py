@@ -4,7 +4,8 @@ DINOSAUR (Seitzer et al. 2023, https://arxiv.org/abs/2209.14860) groups and reco
 patch features of a frozen self-supervised ViT; VideoSAUR (Zadaianchuk et al. 2023,
 https://arxiv.org/abs/2306.04829) finds the keys of the last block's attention best for its
 temporal similarity loss. No weights are downloaded: they come from a local file (for example a
-ViT pre-trained MAE-style on the env's own frames), or the ViT stays randomly initialised.
+ViT pre-trained MAE-style on the env's own frames, or a DINO ViT that a user has, through
+:meth:`ViTFeatureExtractor.from_timm`), or the ViT stays randomly initialised.
 """
 
 from __future__ import annotations
@@ -21,13 +22,49 @@ from torch import nn
 __all__ = ["ViTFeatureExtractor", "load_vit_weights"]
 
 
-def load_vit_weights(vit: nn.Module, path: str | os.PathLike) -> nn.Module:
+#: prefixes stripped from the keys of a checkpoint (DINO's training checkpoints: ``teacher`` ->
+#: ``module.backbone.blocks...``)
+_PREFIXES = ("module.", "backbone.")
+
+
+def _read_state_dict(path: Path) -> dict:
+    """The state dict in ``path`` (``torch.save`` or ``.safetensors``), unwrapped."""
+    if path.suffix == ".safetensors":
+        from safetensors.torch import load_file
+
+        payload = load_file(str(path))
+    else:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    if isinstance(payload, dict):
+        for key in ("state_dict", "model", "teacher"):
+            if isinstance(payload.get(key), dict):
+                payload = payload[key]
+                break
+    if not isinstance(payload, dict):
+        raise ValueError(f"{path} holds no state dict (got {type(payload).__name__}).")
+    out = {}
+    for key, value in payload.items():
+        for prefix in _PREFIXES:
+            key = key.removeprefix(prefix)
+        out[key] = value
+    return out
+
+
+def load_vit_weights(vit: nn.Module, path: str | os.PathLike, *, adapt: bool = False) -> nn.Module:
     """Load a local checkpoint of ``vit``'s weights (strictly) into it.
 
     Args:
         vit (nn.Module): the ViT (e.g. a timm ``VisionTransformer``).
-        path (path-like): a file written by ``torch.save(vit.state_dict(), path)``, or a dict
-            holding that state dict under ``"state_dict"`` or ``"model"``.
+        path (path-like): a file written by ``torch.save(vit.state_dict(), path)`` (or a
+            ``.safetensors`` file), or a dict holding that state dict under ``"state_dict"``,
+            ``"model"`` or ``"teacher"`` (DINO's training checkpoints); ``module.`` and
+            ``backbone.`` prefixes are stripped.
+
+    Keyword Args:
+        adapt (bool): pass the weights through timm's ``checkpoint_filter_fn`` first: it
+            resamples the position embedding to ``vit``'s grid (a 224-pixel checkpoint for
+            64-pixel frames), converts the original DINO / DeiT layouts, and drops a
+            classification head that ``vit`` does not have. Defaults to ``False`` (exact fit).
 
     Returns:
         nn.Module: ``vit``.
@@ -35,14 +72,13 @@ def load_vit_weights(vit: nn.Module, path: str | os.PathLike) -> nn.Module:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no ViT checkpoint at {path}")
-    payload = torch.load(path, map_location="cpu", weights_only=True)
-    if isinstance(payload, dict):
-        for key in ("state_dict", "model"):
-            if isinstance(payload.get(key), dict):
-                payload = payload[key]
-                break
-    if not isinstance(payload, dict):
-        raise ValueError(f"{path} holds no state dict (got {type(payload).__name__}).")
+    payload = _read_state_dict(path)
+    if adapt:
+        from timm.models.vision_transformer import checkpoint_filter_fn
+
+        payload = checkpoint_filter_fn(payload, vit)
+        if getattr(vit, "num_classes", 1) == 0:
+            payload = {k: v for k, v in payload.items() if not k.startswith("head.")}
     ours = vit.state_dict()
     missing = sorted(set(ours) - set(payload))
     unexpected = sorted(set(payload) - set(ours))
@@ -178,6 +214,69 @@ class ViTFeatureExtractor(nn.Module):
         if checkpoint is not None:
             load_vit_weights(vit, checkpoint)
         return cls(vit, features=features, block=block, frozen=frozen)
+
+    @classmethod
+    def from_timm(
+        cls,
+        name: str,
+        checkpoint: str | os.PathLike | None = None,
+        *,
+        image_size: int | Sequence[int] | None = None,
+        features: Literal["tokens", "keys"] = "tokens",
+        block: int = -1,
+        frozen: bool = True,
+        **timm_kwargs,
+    ) -> ViTFeatureExtractor:
+        """A named timm ViT (``pretrained=False``: nothing is downloaded), weights from a file.
+
+        For users who have real self-supervised weights, for example DINO's ViT-S/16
+        (``"vit_small_patch16_224.dino"``, Caron et al. 2021,
+        https://arxiv.org/abs/2104.14294) as the timm hub stores it
+        (``model.safetensors``), or the original ``dino_deitsmall16_pretrain.pth``. The
+        image is normalised with the model's ``pretrained_cfg`` mean and std (ImageNet's for
+        DINO). A checkpoint for another image size is adapted (the position embedding
+        resampled, see :func:`load_vit_weights` with ``adapt=True``).
+
+        Args:
+            name (str): a timm model name, e.g. ``"vit_small_patch16_224.dino"``.
+            checkpoint (path-like, optional): a local weight file; ``None`` keeps the random
+                initialisation.
+
+        Keyword Args:
+            image_size (int or (int, int), optional): the frames' size (a multiple of the
+                patch size); defaults to the model's (224).
+            features, block, frozen: see the class.
+            **timm_kwargs: more arguments of ``timm.create_model`` (e.g. ``depth=1`` for a
+                small test model).
+
+        Examples:
+            >>> import torch
+            >>> extractor = ViTFeatureExtractor.from_timm(
+            ...     "vit_small_patch16_224.dino", image_size=64, depth=1)  # random weights
+            >>> extractor(torch.rand(2, 3, 64, 64)).shape, extractor.grid_size
+            (torch.Size([2, 16, 384]), (4, 4))
+
+            With a file of DINO weights (not downloaded here)::
+
+                extractor = ViTFeatureExtractor.from_timm(
+                    "vit_small_patch16_224.dino", "weights/dino_vits16.safetensors",
+                    image_size=224, features="keys")
+                model = Dinosaur(extractor, FeatureProjection(384, 64), SlotAttention(7, 64),
+                                 MLPPatchDecoder(64, 384, extractor.num_patches))
+        """
+        import timm
+
+        kwargs = dict(timm_kwargs)
+        if image_size is not None:
+            kwargs["img_size"] = image_size
+        vit = timm.create_model(name, pretrained=False, num_classes=0, global_pool="", **kwargs)
+        if not isinstance(vit, VisionTransformer):
+            raise TypeError(f"{name} is a timm {type(vit).__name__}, not a VisionTransformer.")
+        if checkpoint is not None:
+            load_vit_weights(vit, checkpoint, adapt=True)
+        cfg = getattr(vit, "pretrained_cfg", None) or {}
+        mean, std = cfg.get("mean", (0.5,) * 3), cfg.get("std", (0.5,) * 3)
+        return cls(vit, features=features, block=block, frozen=frozen, mean=mean, std=std)
 
     def train(self, mode: bool = True) -> ViTFeatureExtractor:
         super().train(mode)
