@@ -36,6 +36,7 @@ from torchrl_oc.cai.evaluation import evaluate_influence_detection
 from torchrl_oc.envs import make_env
 from torchrl_oc.modules import GaussianTransitionModel
 from torchrl_oc.objectives import TransitionModelLoss
+from torchrl_oc.utils.host import host_info
 
 OUT = Path(__file__).resolve().parent / "results" / "cai_model_update.json"
 
@@ -112,6 +113,7 @@ def main() -> None:
         "command": "python benchmarks/cai_model_update.py " + " ".join(sys.argv[1:]),
         "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "machine": {"platform": platform.platform(), "torch": torch.__version__},
+        "host": host_info(),
         "threads": args.threads,
         "load_before": load_before,
         "load_after": os.getloadavg(),

@@ -40,6 +40,7 @@ from torchrl.data import Bounded
 import torchrl_oc
 from torchrl_oc.cai.scorer import CAIScorer
 from torchrl_oc.modules.transition_model import GaussianTransitionModel
+from torchrl_oc.utils.host import host_info
 
 OBS_DIM, ACT_DIM, TARGET_DIM = 25, 4, 3
 ACTION_SPEC = Bounded(-1.0, 1.0, shape=(ACT_DIM,))
@@ -350,6 +351,7 @@ def main() -> None:
                 "busy on one core, 2 intra-op threads can stall (median << best in 'throughput')"
             ),
         },
+        "host": host_info(),
         "versions": {"torch": torch.__version__, "torchrl_oc": torchrl_oc.__version__},
         "setup": {
             "model": "GaussianTransitionModel(25, 4, 3): 4 x 256 tanh, batch-norm input (eval)",
