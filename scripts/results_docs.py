@@ -155,7 +155,8 @@ def _host(data: dict) -> str:
 def _run(data: dict, key: str = "command") -> str:
     """``"`command` (host: ...)"``: how a result was made and where, printed beside it."""
     host = _host(data)
-    return f"`{data[key]}` ({host if host == 'host not recorded' else 'host: ' + host})"
+    shown = host if host == "host not recorded" else "host: " + host
+    return f"`{data[key].strip()}` ({shown})"
 
 
 def _machines_note() -> str:
@@ -696,6 +697,46 @@ def object_discovery() -> list[str]:
             "",
         ]
     return lines
+
+
+def slot_presence(name: str = "slot_presence.json") -> list[str]:
+    """Which slots of the committed encoder count as present, under each presence rule."""
+    data = _load(name)
+    if data is None:
+        return _missing(name)
+    kinds = ("puck", "robot", "background", "nothing")
+
+    def count(c: dict) -> str:
+        return f"{c['present']:.2f} ({' / '.join(f'{c[k]:.2f}' for k in kinds)})"
+
+    rows = [
+        f"| {rule} | {', '.join(f'`{k}={v}`' for k, v in r['options'].items()) or 'defaults'} | "
+        f"{count(r['frames'])} | {count(r['goal_images'])} | "
+        f"{r['frames']['pucks_with_a_present_slot']:.2f} | "
+        f"{r['training_goals_that_are_pucks']:.2f} |"
+        for rule, r in data["rules"].items()
+    ]
+    spread = next(iter(data["rules"].values())).get("ranges", {})
+    spreads = "; ".join(
+        f"{kind} {s['spread']['min']:.2f}-{s['spread']['max']:.2f}"
+        for kind, s in spread.items()
+        if "spread" in s
+    )
+    return [
+        f"**Slot presence** (the committed encoder `{data['encoder']}` on {data['episodes']} "
+        f"MultiObjectRearrange episodes of {data['steps']} steps, {data['n_objects']} pucks; "
+        f"`SlotEncoderTransform`'s `present` under each SMORL presence rule, "
+        f"`make_smorl_env(slot_presence=...)`), {_run(data)}:",
+        "",
+        "| rule | options | present slots per frame (puck / robot / background / nothing) "
+        "| per goal image | pucks with a present slot | training goals that are pucks |",
+        "|---|---|---|---|---|---|",
+        *rows,
+        "",
+        f"Spread of each kind of slot's mask (`sqrt(sx * sy)` of `where`; a uniform mask has "
+        f"{1 / math.sqrt(3):.3f}): {spreads}.",
+        "",
+    ]
 
 
 def smorl() -> list[str]:
@@ -1358,7 +1399,7 @@ TOPICS = (
             cai_episode_cost_score_bf16,
         ),
     ),
-    ("Object discovery", (object_discovery,)),
+    ("Object discovery", (object_discovery, slot_presence)),
     (
         "SMORL",
         (smorl, slot_matching, smorl_final_evals, smorl_eval_traces, smorl_compile, smorl_bf16),
