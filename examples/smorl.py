@@ -60,6 +60,7 @@ from tqdm.auto import tqdm
 
 from torchrl_oc.data import HERReplayBuffer
 from torchrl_oc.envs import make_env
+from torchrl_oc.envs._rearrange_scene import TABLE_CENTER
 from torchrl_oc.modules import (
     GoalConditionedMLP,
     RunningNormalizer,
@@ -75,12 +76,14 @@ from torchrl_oc.smorl import (
     SMORLRelabeler,
     SMORLReplayBuffer,
     SubgoalComposer,
+    UniformGoalBox,
     arm_subgoal,
     make_slot_transform,
     make_smorl_env,
 )
 from torchrl_oc.smorl.plot import plot_distance_runs
 from torchrl_oc.utils import ProgressLog
+from torchrl_oc.utils.cli import load_presets
 from torchrl_oc.utils.precision import resolve_precision
 from torchrl_oc.utils.run_dir import (
     load_checkpoint,
@@ -95,12 +98,20 @@ MODES = ("rearrange", "push")
 WARMUP_POLICIES = ("policy", "random")
 AGGREGATIONS = ("attention", "concat")
 HAND_STARTS = ("fixed", "random")
-GOAL_DENSITIES = ("pooled", "per_object")
+GOAL_DENSITIES = ("pooled", "per_object", "uniform")
 #: --workspace: MultiObjectRearrange's hand_range / rim_range (None: the env's defaults)
 WORKSPACES = {
     "table": {"hand_range": None, "rim_range": None},
     "reachable": {"hand_range": (0.25, 0.35), "rim_range": (0.20, 0.30)},
     "inset": {"hand_range": None, "rim_range": (0.20, 0.30)},
+    # the SMORL release's Sawyer geometry turned onto the Fetch table (its y is our x): goals
+    # and starts in a 0.25 x 0.40 m box, rims (its object bounds) 3-4 cm beyond it, the
+    # gripper's box (its mocap bounds) over the rims
+    "authors": {
+        "hand_range": (0.20, 0.245),
+        "rim_range": (0.19, 0.24),
+        "object_range": (0.125, 0.20),
+    },
 }
 COLUMNS = (
     "env_steps",
@@ -236,11 +247,17 @@ class Config:
     the edges and the gripper's box 5 cm outside the rims, so the gripper can get behind any
     puck, as in the SMORL release's env, which keeps its pucks inside the hand's box; inset: the
     rims 5 cm inside the edges and the default gripper's box, whose edges then lie on the rims,
-    so the gripper still gets behind a puck at a rim but has no room beyond the pucks"""
+    so the gripper still gets behind a puck at a rim but has no room beyond the pucks; authors:
+    the SMORL release's geometry (its 0.40 x 0.25 m goal box as the object area, rims 3-4 cm
+    beyond it, the gripper's box over them)"""
     rim_clamp: bool = True
     """set a puck the gripper squeezes into a rim back against it (MultiObjectRearrange's
     rim_clamp; without it such pucks went through the rims, most often with --workspace
     reachable or inset; --no-rim-clamp gives the runs before 2026-12-21)"""
+    n_substeps: int = 20
+    """MuJoCo substeps of 2 ms per env step (MultiObjectRearrange's n_substeps): 20 is Fetch's
+    0.04 s, 50 the SMORL release's 0.1 s (with --action-scale 0.1 the hand then moves at most
+    1 m/s instead of 2.5)"""
     action_scale: float = 0.1
     """metres of gripper motion per unit action (MultiObjectRearrange's own default is Fetch's
     0.05; the SMORL release's Sawyer moves 0.1; at 0.05 random actions move a puck in half as
@@ -273,9 +290,14 @@ class Config:
     """MLP width of the flat networks (3 hidden layers)"""
     goal_density: str = "pooled"
     """where imagined goals (goal sampler and relabelling) take their positions from: pooled (one
-    density over every present slot, the paper's wording) or per_object (the positions of the
+    density over every present slot, the paper's wording), per_object (the positions of the
     slots matching the goal's what within --alpha; learned slots' arm and pucks occupy
-    different where regions, benchmarks/results/smorl/README.md)"""
+    different where regions, benchmarks/results/smorl/README.md) or uniform (uniform over the
+    env's object area, where pucks start and evaluation goals lie, as the authors' code;
+    ground-truth slots)"""
+    goal_separation: float = 0.0
+    """metres between an imagined training goal and the other present slots at reset (the
+    authors' env keeps goals 2.5 puck radii, 0.125 m, apart); 0: off"""
     relabel_original: float = 0.1
     """share of replay samples keeping their goal"""
     relabel_imagined: float = 0.5
@@ -343,10 +365,18 @@ def check_config(cfg: Config, parser) -> None:
         parser.error("--policy flat reads the simulator state: use it with --representation gt")
     if cfg.representation == "slots" and not cfg.encoder:
         parser.error("--representation slots needs --encoder PATH (a pre-trained slot model)")
+    if cfg.goal_density == "uniform" and cfg.representation != "gt":
+        parser.error(
+            "--goal-density uniform samples xy in the env's object area: use it with "
+            "--representation gt (learned slots' where is in image coordinates)"
+        )
+    if not cfg.goal_separation >= 0:
+        parser.error(f"--goal-separation must be >= 0 (metres), got {cfg.goal_separation}")
     if cfg.slot_permanence and cfg.representation != "slots":
         parser.error("--slot-permanence holds learned slots: use it with --representation slots")
     for name in (
         "steps",
+        "n_substeps",
         "num_workers",
         "eval_every",
         "eval_episodes",
@@ -378,8 +408,18 @@ def check_config(cfg: Config, parser) -> None:
         )
 
 
+#: the presets (``--preset NAME``): one JSON file per headline run, named as its results folder
+PRESETS = Path(__file__).resolve().parent / "presets" / "smorl"
+
+
 def parse_config(argv: list[str] | None = None) -> Config:
-    return parse_dataclass(Config, argv, description=__doc__.splitlines()[0], check=check_config)
+    return parse_dataclass(
+        Config,
+        argv,
+        description=__doc__.splitlines()[0],
+        check=check_config,
+        presets=load_presets(PRESETS),
+    )
 
 
 def horizon(cfg: Config) -> int:
@@ -396,6 +436,7 @@ def env_options(cfg: Config) -> dict:
     return {
         "action_scale": cfg.action_scale,
         "rim_clamp": cfg.rim_clamp,
+        "n_substeps": cfg.n_substeps,
         **WORKSPACES[cfg.workspace],
     }
 
@@ -478,7 +519,10 @@ class Agent:
             slots = pretrain["slots"]
             where_dim = slots["where"].shape[-1]  # xy (ground truth), + spread (learned slots)
             what_alpha = cfg.alpha if cfg.goal_density == "per_object" else None
-            self.density = GoalSpaceDensity(where_dim, what_alpha=what_alpha).fit(
+            density = GoalSpaceDensity(where_dim, what_alpha=what_alpha)
+            if cfg.goal_density == "uniform":
+                density = UniformGoalBox(*pretrain["object_area"])
+            self.density = density.fit(
                 slots["where"],
                 slots["present"],
                 what=slots["what"],
@@ -679,6 +723,9 @@ def pretrain_data(cfg: Config) -> dict:
         td = random_rollout(env, cfg.pretrain_steps, seed)
         out = {"data": td}
     out["action_spec"] = env.action_spec.clone()
+    half = torch.as_tensor(env.base_env.object_range, dtype=torch.float32)
+    center = torch.as_tensor(TABLE_CENTER, dtype=torch.float32)
+    out["object_area"] = (center - half, center + half)  # where pucks start and goals lie
     env.close()
     return out
 
@@ -707,6 +754,7 @@ def train_env_factory(cfg: Config, agent: Agent):
         hand_start=cfg.hand_start,
         chain_episodes=chain_subgoals(cfg),
         density=agent.density,
+        goal_separation=cfg.goal_separation,
         reward=MatchingReward(
             alpha=cfg.alpha, r_no_goal=cfg.r_no_goal, slots_key="slots", goal_key="goal"
         ),

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import torch
 
+from torchrl_oc.smorl import UniformGoalBox
 from torchrl_oc.utils import ProgressLog, precision
 
 _ROOT = Path(__file__).resolve().parents[2]
@@ -412,3 +413,20 @@ def test_init_from_starts_with_another_runs_networks(tmp_path):
         with pytest.raises(ValueError, match=match):
             example.main([*argv, "--init-from", str(source), *bad, "--logdir", str(never)])
         assert not never.exists()
+
+
+def test_authors_preset_reaches_the_envs_goals_and_evaluation():
+    cfg = example.parse_config(["--preset", "authors", "--pretrain-steps", "20", "--no-compile"])
+    assert (cfg.eval_protocol, cfg.n_substeps, cfg.goal_density) == ("authors", 50, "uniform")
+    agent = example.Agent(cfg, example.pretrain_data(cfg))
+    assert isinstance(agent.density, UniformGoalBox)
+    torch.testing.assert_close(agent.density.low, torch.tensor([1.175, 0.55]))
+    torch.testing.assert_close(agent.density.high, torch.tensor([1.425, 0.95]))
+    env = example.train_env_factory(cfg, agent)()
+    assert env.base_env.sim.n_substeps == 50 and env.transform[-1].min_separation == 0.125
+    np.testing.assert_allclose(env.base_env.object_range, (0.125, 0.20))
+    env.close()
+    for bad in (["--goal-density", "uniform", "--representation", "slots", "--encoder", "e.pt"],
+                ["--goal-separation", "-0.1"], ["--n-substeps", "0"], ["--preset", "nope"]):  # fmt: skip
+        with pytest.raises(SystemExit):
+            example.parse_config(bad)

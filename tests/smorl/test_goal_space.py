@@ -6,7 +6,7 @@ import pytest
 import torch
 from torchrl.envs.utils import check_env_specs
 
-from torchrl_oc.smorl import GoalSpaceDensity, MatchingReward, make_smorl_env
+from torchrl_oc.smorl import GoalSpaceDensity, MatchingReward, UniformGoalBox, make_smorl_env
 
 
 def test_density_fits_and_samples_reproducibly():
@@ -117,3 +117,38 @@ def test_env_imagines_one_goal_per_episode_and_rewards_eq7():
     torch.testing.assert_close(td["next", "reward"].squeeze(-1), -(where_next - goals).norm(dim=-1))
     assert ((goals >= density.low) & (goals <= density.high)).all()
     env.close()
+
+
+def test_uniform_goal_box_covers_the_box_and_refuses_other_positions():
+    box = UniformGoalBox([1.175, 0.55], [1.425, 0.95])
+    goals = box.sample(4000, generator=torch.Generator().manual_seed(0))
+    assert ((goals >= box.low) & (goals <= box.high)).all()
+    torch.testing.assert_close(goals.mean(0), torch.tensor([1.3, 0.75]), atol=0.01, rtol=0)
+    torch.testing.assert_close(goals.std(0), box.mean_std()[1], atol=0.005, rtol=0)
+    assert box.fit(torch.rand(10, 3, 2)) is box
+    with pytest.raises(ValueError, match="ground-truth slots"):
+        box.fit(torch.rand(10, 3, 4))  # learned slots' where: xy + spread
+    with pytest.raises(ValueError, match="low < high"):
+        UniformGoalBox([1.0, 1.0], [0.5, 2.0])
+
+
+def test_imagined_goals_keep_their_distance_from_the_other_objects():
+    """``goal_separation``: an imagined goal >= 0.125 m from every other present slot (the
+    authors' goal packing); without it goals fall anywhere in the box."""
+    box = UniformGoalBox([1.175, 0.55], [1.425, 0.95])
+    nearest = {}
+    for separation in (0.0, 0.125):
+        env = make_smorl_env(3, max_episode_steps=2, density=box, goal_separation=separation)
+        env.set_seed(0)
+        gaps = []
+        for _ in range(60):
+            td = env.reset()
+            slots, goal = td["slots"], td["goal"]
+            own = (slots["what"] == goal["what"]).all(-1)
+            gaps.append((slots["where"][~own] - goal["where"]).norm(dim=-1).min())
+        nearest[separation] = torch.stack(gaps)
+        env.close()
+    assert (nearest[0.125] >= 0.125).all()
+    assert (nearest[0.0] < 0.125).any()
+    with pytest.raises(ValueError, match="min_separation"):
+        make_smorl_env(1, density=box, goal_separation=-1.0)

@@ -11,7 +11,7 @@ from torchrl.envs import Compose, EnvBase, TransformedEnv
 
 from torchrl_oc.envs import make_env
 from torchrl_oc.smorl.goal_sampler import SMORLGoalSampler
-from torchrl_oc.smorl.goal_space import GoalSpaceDensity
+from torchrl_oc.smorl.goal_space import GoalSpaceDensity, UniformGoalBox
 from torchrl_oc.smorl.matching_reward import MatchingReward
 from torchrl_oc.transforms import GroundTruthSlots, SlotPermanence
 
@@ -84,9 +84,10 @@ def make_smorl_env(
     max_episode_steps: int | None = None,
     slot_permanence: int = 0,
     permanence_alpha: float = 0.3,
-    density: GoalSpaceDensity | None = None,
+    density: GoalSpaceDensity | UniformGoalBox | None = None,
     reward: MatchingReward | None = None,
     generator: torch.Generator | None = None,
+    goal_separation: float = 0.0,
     **env_kwargs,
 ) -> EnvBase:
     """``MultiObjectRearrange`` (``action_mode="xy"``) with slots and, given a density, SMORL goals.
@@ -111,6 +112,8 @@ def make_smorl_env(
             under the gripper) for up to this many steps (:class:`SlotPermanence`, matched by
             ``what`` within ``permanence_alpha``); 0 (default) leaves the slots as encoded.
         density, reward, generator: of :class:`SMORLGoalSampler`.
+        goal_separation (float): its ``min_separation`` (metres between an imagined goal and
+            the other present slots; 0, the default: off).
         **env_kwargs: other ``MultiObjectRearrange`` options.
 
     Examples:
@@ -151,5 +154,9 @@ def make_smorl_env(
     if slot_permanence and representation == "slots":
         transforms.append(SlotPermanence(alpha=permanence_alpha, max_age=slot_permanence))
     if density is not None:
-        transforms.append(SMORLGoalSampler(density, reward=reward, generator=generator))
+        transforms.append(
+            SMORLGoalSampler(
+                density, reward=reward, generator=generator, min_separation=goal_separation
+            )
+        )
     return TransformedEnv(base, Compose(*transforms))

@@ -16,6 +16,7 @@ from torchrl.envs import Transform
 
 from torchrl_oc.smorl.goal_space import GoalSpaceDensity
 from torchrl_oc.smorl.matching_reward import MatchingReward
+from torchrl_oc.utils.tensordict import set_child
 
 __all__ = ["SMORLGoalSampler", "sample_slot_goals"]
 
@@ -25,8 +26,16 @@ def sample_slot_goals(
     density: GoalSpaceDensity,
     *,
     generator: torch.Generator | None = None,
+    min_separation: float = 0.0,
+    tries: int = 64,
 ) -> TensorDictBase:
     """One goal per batch element: a random present slot's ``what`` with a sampled ``where``.
+
+    With ``min_separation > 0`` the goal's position (its first two ``where`` entries, xy) is
+    rejection-sampled to lie at least that far from every other present slot (the goal's own
+    slot excluded), as the authors' env keeps its goals >= 2.5 puck radii (0.125 m) apart:
+    placing the goal object then nudges its neighbours less. Of ``tries`` candidates the first
+    far enough is kept; if none is, the one farthest from the others.
 
     Args:
         slots (TensorDictBase): ``[*B, K]`` with ``what``, ``where``, ``present``.
@@ -34,6 +43,8 @@ def sample_slot_goals(
 
     Keyword Args:
         generator (torch.Generator, optional): for the slot choice and the position.
+        min_separation (float): metres between the goal and the other present slots (0: off).
+        tries (int): candidates per goal with ``min_separation``.
 
     Returns:
         TensorDictBase: ``[*B]`` with ``what`` and ``where`` (size ``density.dim``).
@@ -47,6 +58,12 @@ def sample_slot_goals(
         >>> goal = sample_slot_goals(slots, density)
         >>> goal["what"].argmax(-1).tolist()  # only slot 1 is present
         [1, 1, 1, 1]
+        >>> slots["present"][:] = True
+        >>> goal = sample_slot_goals(slots, density, min_separation=0.3)
+        >>> others = (slots["where"] - goal["where"][:, None]).norm(dim=-1)
+        >>> chosen = goal["what"].argmax(-1)
+        >>> bool((others[torch.arange(4), (chosen + 1) % 3] >= 0.3).all())
+        True
     """
     present = slots.get("present", None)
     if present is None:
@@ -58,10 +75,30 @@ def sample_slot_goals(
     choice = torch.multinomial(flat_present, 1, generator=generator).squeeze(-1)
     what = slots.get("what").reshape(-1, *slots.get("what").shape[-2:])
     what = what[torch.arange(what.shape[0]), choice]
-    where = density.sample(what.shape[0], what=what, generator=generator).to(what.device)
+    if min_separation > 0:
+        where = _separated_positions(slots, density, what, choice, min_separation, tries, generator)
+    else:
+        where = density.sample(what.shape[0], what=what, generator=generator).to(what.device)
     return TensorDict(
         {"what": what.reshape(*batch, -1), "where": where.reshape(*batch, -1)}, batch_size=batch
     )
+
+
+def _separated_positions(slots, density, what, choice, min_separation, tries, generator):
+    """``[M, dim]`` positions ``min_separation`` from the other present slots (see above)."""
+    m = what.shape[0]
+    candidates = density.sample(
+        m * tries, what=what.repeat_interleave(tries, 0), generator=generator
+    )
+    candidates = candidates.to(what.device).reshape(m, tries, -1)
+    where = slots.get("where").reshape(m, -1, slots.get("where").shape[-1])[..., :2]
+    others = slots.get("present").reshape(m, -1).clone()
+    others[torch.arange(m), choice] = False
+    dist = torch.cdist(candidates[..., :2], where.to(candidates.dtype))  # [M, tries, K]
+    nearest = dist.masked_fill(~others[:, None], float("inf")).min(-1).values  # [M, tries]
+    ok = nearest >= min_separation
+    pick = torch.where(ok.any(-1), ok.float().argmax(-1), nearest.argmax(-1))
+    return candidates[torch.arange(m), pick]
 
 
 class SMORLGoalSampler(Transform):
@@ -85,6 +122,8 @@ class SMORLGoalSampler(Transform):
         reward_key (NestedKey): the env's reward key. Defaults to ``"reward"``.
         generator (torch.Generator, optional): seeds the goals (``None``: torch's global RNG,
             e.g. in collector worker processes, which cannot receive a generator).
+        min_separation (float): metres between an imagined goal and the other present slots
+            at reset (:func:`sample_slot_goals`); 0 (default): off.
 
     Examples:
         >>> import torch
@@ -112,8 +151,12 @@ class SMORLGoalSampler(Transform):
         goal_key: NestedKey = "goal",
         reward_key: NestedKey = "reward",
         generator: torch.Generator | None = None,
+        min_separation: float = 0.0,
     ) -> None:
         super().__init__(in_keys=[slots_key], out_keys=[goal_key])
+        if not min_separation >= 0:
+            raise ValueError(f"min_separation must be >= 0 (metres), got {min_separation!r}.")
+        self.min_separation = float(min_separation)
         self.density = density
         self.reward = reward
         self.slots_key, self.goal_key, self.reward_key = slots_key, goal_key, reward_key
@@ -128,13 +171,15 @@ class SMORLGoalSampler(Transform):
                 f"SMORLGoalSampler needs {self.slots_key!r} at reset: put it after the slot "
                 "transform (GroundTruthSlots or the slot encoder) in the Compose."
             )
-        goal = sample_slot_goals(slots, self.density, generator=self.generator)
-        tensordict_reset.set(self.goal_key, goal)
+        goal = sample_slot_goals(
+            slots, self.density, generator=self.generator, min_separation=self.min_separation
+        )
+        set_child(tensordict_reset, self.goal_key, goal)
         return tensordict_reset
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         goal = tensordict.get(self.goal_key)
-        next_tensordict.set(self.goal_key, goal.clone())
+        set_child(next_tensordict, self.goal_key, goal.clone())
         if self.reward is not None:
             slots = next_tensordict.get(self.slots_key)
             distance, matched, _ = self.reward.match(

@@ -21,7 +21,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-__all__ = ["GoalSpaceDensity"]
+__all__ = ["GoalSpaceDensity", "UniformGoalBox"]
 
 
 class GoalSpaceDensity(nn.Module):
@@ -225,3 +225,67 @@ class GoalSpaceDensity(nn.Module):
         if not self.fitted:
             raise RuntimeError("GoalSpaceDensity.mean_std before fit().")
         return self.points.mean(0), self.points.std(0).clamp_min(1e-6)
+
+
+class UniformGoalBox(nn.Module):
+    """Goal positions uniform over a box: the authors' goal sampling, in place of the density.
+
+    Reference: SMORL's code (martius-lab/SMORL, ``rlkit/envs/gt_wrapper.py``,
+    ``_sample_z_where_prior``): imagined and exploration goals are drawn uniformly from the
+    env's goal box, which is also where objects start and evaluation goals lie. The same
+    interface as :class:`GoalSpaceDensity` (``fit`` keeps the box and only checks the data's
+    size, ``sample``, ``mean_std``, ``dim``), so it can replace it in
+    :class:`~torchrl_oc.smorl.SMORLGoalSampler` and :class:`~torchrl_oc.smorl.SMORLRelabeler`.
+
+    Args:
+        low, high (sequence of float): the box's corners (``dim`` numbers each, ``low < high``).
+
+    Examples:
+        >>> import torch
+        >>> box = UniformGoalBox([1.15, 0.5], [1.45, 1.0])
+        >>> goals = box.sample(1000, generator=torch.Generator().manual_seed(0))
+        >>> goals.shape, bool(((goals >= box.low) & (goals <= box.high)).all())
+        (torch.Size([1000, 2]), True)
+        >>> [round(v, 3) for v in box.mean_std()[0].tolist()]
+        [1.3, 0.75]
+    """
+
+    what_alpha = None
+
+    def __init__(self, low, high) -> None:
+        super().__init__()
+        low = torch.as_tensor(low, dtype=torch.float32).flatten()
+        high = torch.as_tensor(high, dtype=torch.float32).flatten()
+        if low.shape != high.shape or low.numel() < 1 or not bool((low < high).all()):
+            raise ValueError(
+                f"UniformGoalBox needs low < high of the same size, got {low.tolist()} and "
+                f"{high.tolist()}."
+            )
+        self.dim = low.numel()
+        self.register_buffer("low", low)
+        self.register_buffer("high", high)
+
+    @property
+    def fitted(self) -> bool:
+        return True
+
+    def fit(self, where: torch.Tensor, present=None, *, what=None, generator=None):
+        """Nothing to fit; checks that ``where`` has positions of size ``dim``."""
+        if where.shape[-1] != self.dim:
+            raise ValueError(
+                f"UniformGoalBox is a box of {self.dim}-d positions, but the slots' where has "
+                f"size {where.shape[-1]}: use it with ground-truth slots (xy), or use "
+                "GoalSpaceDensity."
+            )
+        return self
+
+    def sample(
+        self, n: int, *, what: torch.Tensor | None = None, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        """``n`` positions ``[n, dim]``, uniform in the box (``what`` is not used)."""
+        u = torch.rand(n, self.dim, generator=generator)
+        return self.low + (self.high - self.low) * u
+
+    def mean_std(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The box's centre and the uniform distribution's standard deviation."""
+        return (self.low + self.high) / 2, (self.high - self.low) / 12**0.5
