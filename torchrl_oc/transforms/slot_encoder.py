@@ -240,17 +240,14 @@ class SlotEncoderTransform(Transform):
             ``"soft"`` (default): the mean of its soft mask; ``"hard"``: the fraction of pixels
             where its mask is the largest. With ``"soft"``, a slot that is largest nowhere (it
             depicts nothing, and gets ``what = 0``) still counts as present when its faint mask
-            adds up to the threshold; the committed pixel encoder has 0.3 such slots per
-            ``MultiObjectRearrange`` frame and 1.8 per goal image
-            (``benchmarks/results/slot_presence.json``).
+            adds up to the threshold; ``"hard"`` does not count it.
         background_spread (float, optional): a slot whose mask is spread like the background
             (the geometric mean of the spreads ``sqrt(sx * sy)`` of ``where`` above this) is not
             present. SMORL's goals and sub-goals are objects, and the goal sampler and the
             sub-goal composer take every present slot; a uniform mask over the image has spread
-            0.577. ``None`` (default) keeps every slot. On ``MultiObjectRearrange`` frames the
-            committed encoder's two background slots have spreads 0.52-0.75, the arm's at most
-            0.23 and the pucks' at most 0.09 (``benchmarks/results/slot_presence.json``);
-            ``torchrl_oc.smorl.SLOT_PRESENCE["objects"]`` uses 0.4.
+            ``1 / sqrt(3)`` (0.577), an object's mask far less. ``None`` (default) keeps every
+            slot. ``torchrl_oc.smorl.SLOT_PRESENCE["objects"]`` uses 0.4
+            (``benchmarks/slot_presence.py`` measures the spreads of an encoder's slots).
         frozen (bool): freeze the model (see above). Defaults to ``True``.
         check_range (bool): check that float pixels lie in ``[0, 1]`` (one device sync per
             call). Defaults to ``True``.
@@ -260,9 +257,9 @@ class SlotEncoderTransform(Transform):
             ``False``.
         compile (bool): run the model's grouping under ``torch.compile`` (fixed shapes: one
             compilation per batch shape, a minute or more on a CPU core the first time a shape
-            is seen); it lowers the latency of one frame (the committed encoder's figures are
-            in ``benchmarks/results/object_discovery.json``). The compiled function is not
-            pickled: a copy of the transform compiles again. Defaults to ``False``.
+            is seen); it lowers the latency of one frame (``benchmarks/object_discovery.py``
+            times both). The compiled function is not pickled: a copy of the transform
+            compiles again. Defaults to ``False``.
 
     Examples:
         >>> import torch

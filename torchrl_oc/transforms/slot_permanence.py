@@ -1,11 +1,10 @@
 """Object permanence for learned slots: keep a slot that vanished under an occluder.
 
 A per-frame slot encoder loses an object as soon as something covers it. In MultiObjectRearrange
-seen from the top, the gripper covers the puck it pushes: within 5 cm of the gripper a puck shows
-a median of 2 of its ~44 pixels and has a present slot in 8 % of the frames
-(``benchmarks/results/slot_matching.json``). SMORL's reward (eq. 7, Zadaianchuk, Seitzer &
-Martius 2021, https://arxiv.org/abs/2011.14381) then finds no slot matching the goal puck and
-gives ``r_no_goal``, its worst reward, on nearly every pushing step. SMORL's SCALOR encoder is a
+seen from the top, the gripper covers the puck it pushes, which then often has no present slot
+(``benchmarks/slot_matching.py`` counts the matches by gripper-puck distance). SMORL's reward
+(eq. 7, Zadaianchuk, Seitzer & Martius 2021, https://arxiv.org/abs/2011.14381) then finds no slot
+matching the goal puck and gives ``r_no_goal``, its worst reward, on such pushing steps. SMORL's SCALOR encoder is a
 tracker whose propagated objects live through such short occlusions; this transform gives a
 per-frame encoder the same property, without learning.
 """
