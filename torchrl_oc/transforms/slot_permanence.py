@@ -4,9 +4,9 @@ A per-frame slot encoder loses an object as soon as something covers it. In Mult
 seen from the top, the gripper covers the puck it pushes, which then often has no present slot
 (``benchmarks/slot_matching.py`` counts the matches by gripper-puck distance). SMORL's reward
 (eq. 7, Zadaianchuk, Seitzer & Martius 2021, https://arxiv.org/abs/2011.14381) then finds no slot
-matching the goal puck and gives ``r_no_goal``, its worst reward, on such pushing steps. SMORL's SCALOR encoder is a
-tracker whose propagated objects live through such short occlusions; this transform gives a
-per-frame encoder the same property, without learning.
+matching the goal puck and gives ``r_no_goal``, its worst reward, on such pushing steps.
+SMORL's SCALOR encoder is a tracker whose propagated objects live through such short
+occlusions; this transform gives a per-frame encoder the same property, without learning.
 """
 
 from __future__ import annotations
