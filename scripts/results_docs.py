@@ -75,6 +75,23 @@ def committed_text_files(*paths: Path) -> list[Path]:
     return [f for f in files if f.exists() and b"\0" not in f.read_bytes()[:8192]]
 
 
+def _tracked(paths) -> list[Path]:
+    """The git-tracked ones of ``paths`` (all of them outside a git checkout), so that the
+    docs list the same files here and in a fresh clone."""
+    paths = sorted(set(paths))
+    try:
+        listed = subprocess.run(
+            ["git", "ls-files", "-z", "--", *map(str, paths)],
+            cwd=ROOT,
+            capture_output=True,
+            check=True,
+        ).stdout.decode()
+    except (OSError, subprocess.CalledProcessError):
+        return paths
+    tracked = {ROOT / name for name in listed.split("\0") if name}
+    return [p for p in paths if p in tracked]
+
+
 def fix_paths() -> list[Path]:
     """Rewrite the machine paths in the committed text files under ``benchmarks/results``."""
     changed = []
@@ -202,8 +219,13 @@ def _latency_history(data: dict) -> str:
     )
 
 
+#: The results files the sections read (the rest are listed under "Other results").
+_READ: set[Path] = set()
+
+
 def _load(name: str) -> dict | None:
     path = RESULTS / name
+    _READ.add(path)
     return json.loads(path.read_text()) if path.exists() else None
 
 
@@ -257,6 +279,7 @@ def influence_detection_other_seeds() -> list[str]:
     """CAI metrics of the runs with other seeds (benchmarks/results/influence_detection_seed*/)."""
     lines = []
     for path in sorted(RESULTS.glob("influence_detection_seed*/influence_detection.json")):
+        _READ.add(path)
         data = json.loads(path.read_text())
         parts = [
             f"{env} CAI AUC {r['metrics']['cai']['auc']:.3f} / AP {r['metrics']['cai']['ap']:.3f}"
@@ -1119,18 +1142,71 @@ def _longest_run(runs: list[dict], **match) -> dict | None:
     return max(found, key=lambda r: r["updates"], default=None)
 
 
+def _seed_files() -> list[Path]:
+    return _tracked(RESULTS.rglob("seeds.json"))
+
+
 def _seed_stats(name: str) -> dict | None:
-    """The multi-seed statistics (``iqm``, ``iqm_ci``, ``per_seed``) of run group ``name`` in a
-    committed ``seeds.json`` (:func:`torchrl_oc.metrics.seeds.seed_statistics`), if any."""
-    for path in sorted(RESULTS.rglob("seeds.json")):
-        stack = [((), json.loads(path.read_text()))]
-        while stack:
-            keys, node = stack.pop()
-            if isinstance(node, dict):
-                if "iqm" in node and "iqm_ci" in node and name in keys:
-                    return node
-                stack += [((*keys, str(k)), v) for k, v in node.items()]
+    """Run group ``name``'s statistics at its largest budget in a committed ``seeds.json``
+    (``benchmarks/cai_rl_seeds.py``: ``groups[name]["at"][budget]``), with ``budget`` and the
+    ``seeds`` that reached it added; ``None`` if no file has the group."""
+    for path in _seed_files():
+        _READ.add(path)
+        group = json.loads(path.read_text()).get("groups", {}).get(name)
+        if group and group.get("at"):
+            budget = max(group["at"], key=float)
+            seeds = [
+                s["seed"] for s in group.get("seeds", []) if s["success"].get(budget) is not None
+            ]
+            return {**group["at"][budget], "budget": budget, "seeds": seeds}
     return None
+
+
+def seeds() -> list[str]:
+    """Every ``seeds.json``: each run group's IQM and 95 % interval over seeds, per budget."""
+    lines = []
+    for path in _seed_files():
+        _READ.add(path)
+        data = json.loads(path.read_text())
+        groups = data.get("groups", {})
+        budgets = sorted({b for g in groups.values() for b in g.get("at", {})}, key=float)
+        if not budgets:
+            continue
+        lines += [
+            f"**Over seeds** (`{path.relative_to(RESULTS)}`: {data.get('statistic', 'IQM')}; "
+            f"n: seeds, of which partial: stopped before the budget), {_run(data)}:",
+            "",
+            "| run group | " + " | ".join(f"at {float(b):,.0f}" for b in budgets) + " |",
+            "|---|" + "---|" * len(budgets),
+        ]
+        for name, group in groups.items():
+            cells = []
+            for b in budgets:
+                s = group.get("at", {}).get(b)
+                cells.append(
+                    "-"
+                    if s is None
+                    else f"{s['iqm']:.2f} [{s['iqm_ci'][0]:.2f}, {s['iqm_ci'][1]:.2f}] "
+                    f"(n {s['n_seeds']}, {s.get('n_partial', 0)} partial; per seed "
+                    f"{', '.join(f'{v:.2f}' for v in s['per_seed'])})"
+                )
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return lines
+
+
+def other_results() -> list[str]:
+    """The results JSONs no section reads: their command and host, so none goes unlisted."""
+    found = _tracked({*RESULTS.glob("*.json"), *RESULTS.glob("*/*.json")} - _READ)
+    rows = []
+    for path in found:
+        data = json.loads(path.read_text())
+        if not isinstance(data, dict) or "command" not in data:
+            continue
+        rows.append(
+            f"- [`{path.relative_to(RESULTS)}`](../{path.relative_to(ROOT).as_posix()}): {_run(data)}"
+        )
+    return rows + [""] if rows else []
 
 
 def _per_seed(values: dict[int, float]) -> str:
@@ -1142,9 +1218,13 @@ def _per_seed(values: dict[int, float]) -> str:
     )
 
 
-def _iqm(stats: dict) -> str:
+def _iqm(stats: dict, unit: str = "episodes") -> str:
     low, high = stats["iqm_ci"]
-    return f"IQM {stats['iqm']:.2f} [{low:.2f}, {high:.2f}] over {stats['n_seeds']} seeds"
+    per_seed = dict(zip(stats.get("seeds") or range(len(stats["per_seed"])), stats["per_seed"]))
+    return (
+        f"IQM {stats['iqm']:.2f} [{low:.2f}, {high:.2f}] over {stats['n_seeds']} seeds at "
+        f"{float(stats['budget']):,.0f} {unit}; per seed {_per_seed(per_seed)}"
+    )
 
 
 def _cai_runs(name: str, env: str = "FetchPickAndPlace") -> list[dict]:
@@ -1198,7 +1278,7 @@ def _smorl_ratio(name: str) -> str:
     one (ratio ± SE), else the run's last evaluation."""
     stats = _seed_stats(name)
     if stats is not None:
-        return _iqm(stats)
+        return _iqm(stats, "env steps")
     run = _smorl_run(name)
     if run is None:
         return "not run yet"
@@ -1374,6 +1454,19 @@ def claims() -> list[str]:
     ]
 
 
+def figures(*patterns: str):
+    """A section listing the PNGs under ``benchmarks/results`` that match ``patterns``."""
+
+    def section() -> list[str]:
+        found = _tracked(p for pattern in patterns for p in RESULTS.glob(pattern))
+        links = [
+            f"[`{p.relative_to(RESULTS)}`](../{p.relative_to(ROOT).as_posix()})" for p in found
+        ]
+        return [f"Figures: {', '.join(links)}.", ""] if links else []
+
+    return section
+
+
 #: docs/results.md: a heading per topic and the sections under it.
 TOPICS = (
     (
@@ -1381,6 +1474,7 @@ TOPICS = (
         (
             influence_detection,
             influence_detection_other_seeds,
+            figures("influence_detection.png", "influence_detection_seed*/*.png"),
             scoring_speed,
             model_update,
             variance_head,
@@ -1390,7 +1484,9 @@ TOPICS = (
     (
         "CAI in RL",
         (
+            seeds,
             cai_rl,
+            figures("cai_rl/*.png", "cai_rl/*/seeds.png", "cai_rl/*/*/seeds.png"),
             cai_rl_eval,
             cai_episode_cost,
             cai_episode_cost_cheap,
@@ -1399,12 +1495,30 @@ TOPICS = (
             cai_episode_cost_score_bf16,
         ),
     ),
-    ("Object discovery", (object_discovery, slot_presence)),
+    (
+        "Object discovery",
+        (
+            object_discovery,
+            figures("object_discovery*.png", "slots/slots.png", "slots/*/slots.png"),
+            slot_presence,
+        ),
+    ),
     (
         "SMORL",
-        (smorl, slot_matching, smorl_final_evals, smorl_eval_traces, smorl_compile, smorl_bf16),
+        (
+            smorl,
+            figures("smorl/*.png"),
+            slot_matching,
+            smorl_final_evals,
+            smorl_eval_traces,
+            smorl_compile,
+            smorl_bf16,
+        ),
     ),
-    ("Environments", (env_throughput,)),
+    (
+        "Environments",
+        (env_throughput, figures("fetch_rot_table_*.png", "multi_object_rearrange_*.png")),
+    ),
 )
 
 
@@ -1422,10 +1536,15 @@ def render() -> str:
         "`benchmarks/results/<topic>/README.md`.",
         "",
     ]
+    _READ.clear()
     for title, sections in TOPICS:
         lines += [f"## {title}", ""]
         for section in sections:
             lines += section()
+    other = other_results()
+    if other:
+        lines += ["## Other results", "", "Not summarised here yet; each file has the figures.", ""]
+        lines += other
     while lines[-1] == "":
         lines.pop()
     return "\n".join(lines) + "\n"
