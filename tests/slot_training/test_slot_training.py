@@ -158,3 +158,25 @@ def test_figure_leaves_the_matplotlib_backend_alone(tmp_path):
     )
     path = save_slot_figure(tmp_path / "f.png", build_slot_model(cfg, 16), frames, num=2)
     assert path.stat().st_size > 0 and matplotlib.get_backend() == backend
+
+
+def test_given_features_replace_the_vits(pixels):
+    """Known features (the machinery check) go through the same data, model and evaluation."""
+    cfg = SlotTrainConfig(model="dinosaur", **VIT)
+    model = build_slot_model(cfg, 16).eval()
+    images = pixels.permute(0, 1, 4, 2, 3).float() / 255  # [E, T, 3, H, W]
+    own = model.extractor(images)  # [E, T, N, F]
+    data = prepare_training_data(model, pixels, torch.zeros(3, 16, 16), cfg, features=own + 1)
+    assert torch.allclose(data["features"], own.flatten(0, 1) + 1)
+    with torch.no_grad():
+        a = model(images[0], generator=torch.Generator().manual_seed(0))
+        b = model(None, features=own[0], generator=torch.Generator().manual_seed(0))
+    assert torch.equal(a.masks, b.masks)
+    m1, _ = slot_masks(model, images)
+    m2, _ = slot_masks(model, images, features=own)
+    m3, _ = slot_masks(model, images, features=own.flip(-1))  # (a shift: LayerNorm drops it)
+    assert torch.allclose(m1, m2) and not torch.allclose(m1, m3)
+    with pytest.raises(ValueError, match="features must be"):
+        model(None, features=own[0, :, :8])
+    with pytest.raises(ValueError, match="one \\[N, F\\] per image"):
+        slot_masks(model, images, features=own[:1])

@@ -205,9 +205,10 @@ class Dinosaur(nn.Module):
 
     def forward(
         self,
-        pixels: torch.Tensor,
+        pixels: torch.Tensor | None,
         slots: torch.Tensor | None = None,
         *,
+        features: torch.Tensor | None = None,
         num_slots: int | None = None,
         generator: torch.Generator | None = None,
     ) -> DinosaurOutput:
@@ -218,13 +219,22 @@ class Dinosaur(nn.Module):
             slots (torch.Tensor, optional): initial slots ``[*B, K, slot_dim]``.
 
         Keyword Args:
+            features (torch.Tensor, optional): ``[*B, N, F]`` patch features to group instead
+                of the ViT's (``pixels`` is then not read and may be ``None``): for features
+                computed once, or known ones (``benchmarks/object_discovery_dinosaur_check.py``).
             num_slots (int, optional): number of sampled slots (without ``slots``).
             generator (torch.Generator, optional): for reproducible sampled slots.
 
         Returns:
             DinosaurOutput: ``(recon_features, masks, slots, attention, features)``.
         """
-        features = self.extractor(pixels)
+        if features is None:
+            features = self.extractor(pixels)
+        elif features.shape[-2:] != (self.extractor.num_patches, self.extractor.feature_dim):
+            raise ValueError(
+                f"features must be [*B, {self.extractor.num_patches}, "
+                f"{self.extractor.feature_dim}] (patches, feature size), got {tuple(features.shape)}."
+            )
         slots, attention = self.slot_attention(
             self.projection(features), slots, num_slots=num_slots, generator=generator
         )

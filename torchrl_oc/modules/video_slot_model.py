@@ -216,19 +216,27 @@ class VideoSlotModel(nn.Module):
 
     def forward(
         self,
-        pixels: torch.Tensor,
+        pixels: torch.Tensor | None,
         slots: torch.Tensor | None = None,
         *,
+        features: torch.Tensor | None = None,
         num_slots: int | None = None,
         generator: torch.Generator | None = None,
     ) -> VideoSlotOutput:
         """One frame ``[*B, C, H, W]`` (floats in ``[0, 1]``) from initial ``slots`` (the
-        prediction from the previous frame) or sampled ones.
+        prediction from the previous frame) or sampled ones; ``features`` ``[*B, N, F]``, when
+        given, are grouped instead of the ViT's (``pixels`` is then not read).
 
         Returns:
             VideoSlotOutput: per-frame outputs.
         """
-        features = self.extractor(pixels)
+        if features is None:
+            features = self.extractor(pixels)
+        elif features.shape[-2:] != (self.extractor.num_patches, self.extractor.feature_dim):
+            raise ValueError(
+                f"features must be [*B, {self.extractor.num_patches}, "
+                f"{self.extractor.feature_dim}] (patches, feature size), got {tuple(features.shape)}."
+            )
         slots, attention = self.slot_attention(
             self.projection(features), slots, num_slots=num_slots, generator=generator
         )

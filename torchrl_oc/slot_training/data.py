@@ -88,6 +88,7 @@ def prepare_training_data(
     cfg: SlotTrainConfig,
     *,
     batch_size: int = 64,
+    features: torch.Tensor | None = None,
 ) -> TensorDict:
     """What :func:`train_loss` reads, from uint8 episodes ``[E, T, H, W, 3]``.
 
@@ -97,17 +98,23 @@ def prepare_training_data(
     :func:`patch_weights`, and the reconstruction ``"target"``: the features, minus their mean
     per patch over these frames with ``centre_features``), batch ``[E * T]`` for DINOSAUR and
     ``[E, T]`` for the video model (it trains on clips). :func:`sample_batch` draws from it.
+    ``features`` ``[E, T, N, F]``, when given, are used instead of the ViT's (known features,
+    to check the slot machinery on them).
     """
     lead = pixels.shape[:-3]
     flat = pixels.reshape(-1, *pixels.shape[-3:])
     if cfg.model == "pixel":
         return TensorDict({"pixels": flat}, batch_size=flat.shape[:1])
-    features, weights = [], []
+    given, features, weights = features, [], []
     for chunk in flat.split(batch_size):
         images = frames_to_float(chunk)
-        features.append(model.extractor(images))
+        if given is None:
+            features.append(model.extractor(images))
         weights.append(patch_weights(images, background, cfg.patch_size, cfg.fg_fraction))
-    features = torch.cat(features)
+    if given is None:
+        features = torch.cat(features)
+    else:
+        features = given.reshape(flat.shape[0], *given.shape[-2:]).float()
     target = features - features.mean(0) if cfg.centre_features else features
     data = TensorDict(
         {"features": features, "target": target, "weight": torch.cat(weights)},

@@ -51,6 +51,7 @@ def slot_masks(
     batch_size: int = 64,
     seed: int = 0,
     recurrent: bool = False,
+    features: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Decoder masks and reconstructions of ``images`` ``[N, 3, H, W]`` (or ``[E, T, ...]``).
 
@@ -62,17 +63,28 @@ def slot_masks(
             those of frame t - 1 (through ``model.predict_slots`` where the model has one:
             temporally consistent slots), else every frame is encoded
             from freshly sampled slots (the same sample for every frame).
+        features (torch.Tensor, optional): ``[..., N, F]`` patch features, one per image, that
+            a feature model (DINOSAUR, the video model) groups instead of its ViT's.
 
     Returns:
         (masks ``[..., K, H, W]``, recon ``[..., 3, H, W]``).
     """
     gen = torch.Generator().manual_seed(seed)
+
+    def run(x, slots, f, **kw):
+        return model(x, slots, **kw) if f is None else model(x, slots, features=f, **kw)
+
+    if features is not None and features.shape[:-2] != images.shape[:-3]:
+        raise ValueError(
+            f"features {tuple(features.shape)} must have one [N, F] per image of {tuple(images.shape)}."
+        )
     if recurrent:
         if images.ndim != 5:
             raise ValueError(f"recurrent=True needs [E, T, 3, H, W] episodes, got {images.shape}.")
         slots, masks, recons = None, [], []
         for t in range(images.shape[1]):
-            out = model(images[:, t], slots, generator=gen if slots is None else None)
+            f = None if features is None else features[:, t]
+            out = run(images[:, t], slots, f, generator=gen if slots is None else None)
             predict = getattr(model, "predict_slots", None)  # the video model's predictor
             slots = predict(out.slots) if callable(predict) else out.slots
             m, r = _masks_and_recon(out, images[:, t])
@@ -82,9 +94,11 @@ def slot_masks(
     lead = images.shape[:-3]
     flat = images.reshape(-1, *images.shape[-3:])
     init = model.slot_attention.sample_slots((1,), generator=gen)
+    flat_f = None if features is None else features.reshape(-1, *features.shape[-2:])
     masks, recons = [], []
-    for chunk in flat.split(batch_size):
-        out = model(chunk, init.expand(chunk.shape[0], -1, -1))
+    for i, chunk in enumerate(flat.split(batch_size)):
+        f = None if flat_f is None else flat_f[i * batch_size : (i + 1) * batch_size]
+        out = run(chunk, init.expand(chunk.shape[0], -1, -1), f)
         m, r = _masks_and_recon(out, chunk)
         masks.append(m)
         recons.append(r)
@@ -94,9 +108,17 @@ def slot_masks(
 
 @torch.no_grad()
 def evaluate_slot_model(
-    model: SlotAutoencoder, frames: TensorDict, *, seed: int = 0, recurrent: bool = True
+    model: SlotAutoencoder,
+    frames: TensorDict,
+    *,
+    seed: int = 0,
+    recurrent: bool = True,
+    features: torch.Tensor | None = None,
 ) -> dict[str, float]:
     """Object-discovery numbers of ``model`` on ``[E, T]`` frames (segmentation read here only).
+
+    ``features`` ``[E, T, N, F]``: what a feature model groups instead of its ViT's features
+    (see :func:`slot_masks`).
 
     Returns:
         dict: ``fg_ari`` / ``mbo`` (mean over images), ``video_fg_ari`` / ``video_mbo`` (mean
@@ -108,7 +130,7 @@ def evaluate_slot_model(
     try:
         images = frames_to_float(frames["pixels"])
         seg = frames["segmentation"].long()
-        masks, recon = slot_masks(model, images, seed=seed)
+        masks, recon = slot_masks(model, images, seed=seed, features=features)
         err = (recon - images).pow(2).mean(-3)  # [E, T, H, W]
         n = frames["n_objects"][..., None, None]
         puck = (seg >= 1) & (seg <= n)
@@ -119,7 +141,7 @@ def evaluate_slot_model(
             "puck_mse": float(err[puck].mean()),
         }
         if recurrent:
-            masks, _ = slot_masks(model, images, seed=seed, recurrent=True)
+            masks, _ = slot_masks(model, images, seed=seed, recurrent=True, features=features)
         out["video_fg_ari"] = float(video_fg_ari(masks, seg).nanmean())
         out["video_mbo"] = float(video_mbo(masks, seg).nanmean())
         return out

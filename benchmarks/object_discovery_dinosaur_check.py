@@ -1,0 +1,218 @@
+"""Check DINOSAUR's machinery on features that separate the objects by construction.
+
+DINOSAUR (Seitzer et al. 2023, https://arxiv.org/abs/2209.14860) groups frozen patch features
+with Slot Attention and reconstructs them with an MLP patch decoder, whose masks segment the
+image. Before self-supervised features get the blame for a low FG-ARI, this trains the same
+:class:`~torchrl_oc.modules.Dinosaur` (``torchrl_oc.slot_training``: the example's config,
+data, loss, schedule and evaluation; only the features differ) on features known to separate
+the objects:
+
+- ``onehot``: each patch's share of every segmentation id (background, pucks 1-4, robot;
+  6 ids) times a fixed random ``[6, F]`` matrix with unit rows, plus Gaussian noise
+  (``--noise`` per dimension, drawn once per frame);
+- ``encoder``: the frozen CNN encoder of a slot model trained on the easy scene
+  (``--checkpoint``, default the committed ``benchmarks/results/slots/slots.pt``), its feature
+  map average-pooled to the patch grid.
+
+The segmentation is read to build the ``onehot`` features (that is the point: they are known
+to separate the objects) and by the evaluation. Reported: FG-ARI / mBO of the decoder masks
+upsampled to the image (the evaluation of ``examples/pretrain_slots.py``), the mean largest mask
+(1 / K: masks that do not decide), the ceiling of patch-resolution masks (the true patch shares
+upsampled the same way) and the block pattern. Target: FG-ARI >= 0.9.
+
+Usage::
+
+    python benchmarks/object_discovery_dinosaur_check.py --frames RUN_DIR   # train.pt, eval.pt
+    python benchmarks/object_discovery_dinosaur_check.py --features encoder --frames RUN_DIR
+
+Writes ``benchmarks/results/object_discovery_dinosaur_check[_encoder].json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from torchrl_oc.metrics import fg_ari, mbo
+from torchrl_oc.modules import load_slot_model
+from torchrl_oc.slot_training import (
+    SlotTrainConfig,
+    background_image,
+    build_slot_model,
+    evaluate_slot_model,
+    lr_factor,
+    prepare_training_data,
+    sample_batch,
+    train_loss,
+)
+from torchrl_oc.utils.host import host_info
+from torchrl_oc.utils.slot_data import collect_slot_frames, frames_to_float, load_slot_frames
+
+RESULTS = Path(__file__).resolve().parent / "results"
+NUM_IDS = 6  # background, pucks 1-4, robot (id n + 1 <= 5)
+
+
+def patch_shares(seg: torch.Tensor, patch_size: int) -> torch.Tensor:
+    """``[..., N, NUM_IDS]``: each patch's share of every id of ``seg`` ``[..., H, W]``."""
+    lead = seg.shape[:-2]
+    onehot = nn.functional.one_hot(seg.reshape(-1, *seg.shape[-2:]).long(), NUM_IDS)
+    shares = nn.functional.avg_pool2d(onehot.permute(0, 3, 1, 2).float(), patch_size)
+    return shares.flatten(2).transpose(1, 2).reshape(*lead, -1, NUM_IDS)
+
+
+def onehot_features(seg, patch_size: int, dim: int, noise: float, seed: int) -> torch.Tensor:
+    """Patch shares of the ids through a fixed random ``[NUM_IDS, dim]`` matrix, plus noise."""
+    gen = torch.Generator().manual_seed(seed)
+    proj = torch.randn(NUM_IDS, dim, generator=gen)
+    proj = proj / proj.norm(dim=1, keepdim=True)
+    feats = patch_shares(seg, patch_size) @ proj
+    return feats + noise * torch.randn(feats.shape, generator=gen)
+
+
+@torch.no_grad()
+def encoder_features(path: Path, pixels: torch.Tensor, patch_size: int) -> torch.Tensor:
+    """The frozen CNN encoder of a pixel slot model, average-pooled to the patch grid."""
+    model, _ = load_slot_model(path)
+    model.eval()
+    lead, out = pixels.shape[:-3], []
+    flat = pixels.reshape(-1, *pixels.shape[-3:])
+    for chunk in flat.split(64):
+        images = frames_to_float(chunk)
+        tokens = model.encoder(images)  # [B, h * w, D]
+        h, w = model.encoder.output_size(*images.shape[-2:])
+        grid = tokens.transpose(1, 2).reshape(tokens.shape[0], -1, h, w)
+        scale = patch_size * h // images.shape[-2]
+        out.append(nn.functional.avg_pool2d(grid, scale).flatten(2).transpose(1, 2))
+    feats = torch.cat(out)
+    return feats.reshape(*lead, *feats.shape[1:])
+
+
+def ceiling(seg: torch.Tensor, patch_size: int) -> dict:
+    """FG-ARI / mBO of the true patch shares, upsampled bilinearly like the decoder masks."""
+    shares = patch_shares(seg, patch_size)  # [E, T, N, ids]
+    g = seg.shape[-1] // patch_size
+    masks = shares.transpose(-1, -2).reshape(-1, NUM_IDS, g, g)
+    masks = nn.functional.interpolate(masks, size=seg.shape[-2:], mode="bilinear")
+    masks = masks.reshape(*seg.shape[:2], NUM_IDS, *seg.shape[-2:])
+    return {"fg_ari": float(fg_ari(masks, seg).nanmean()), "mbo": float(mbo(masks, seg).nanmean())}
+
+
+def get_frames(args):
+    if args.frames is not None:
+        return load_slot_frames(args.frames / "train.pt")[0], load_slot_frames(
+            args.frames / "eval.pt"
+        )[0]
+    kw = {"camera_zoom": 1.25, "scene": args.scene}
+    common = dict(steps=20, env_kwargs=kw)
+    return (
+        collect_slot_frames((2, 3, 4), episodes=10, seed=0, **common),
+        collect_slot_frames((2, 3, 4), episodes=2, seed=2, **common),
+    )
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--features", choices=("onehot", "encoder"), default="onehot")
+    p.add_argument("--frames", type=Path, default=None, help="folder with train.pt / eval.pt")
+    p.add_argument("--scene", choices=("plain", "textured"), default="textured",
+                   help="collected frames without --frames")  # fmt: skip
+    p.add_argument("--checkpoint", type=Path, default=RESULTS / "slots" / "slots.pt")
+    p.add_argument("--noise", type=float, default=0.05)
+    p.add_argument("--dim", type=int, default=64, help="onehot feature size")
+    p.add_argument("--steps", type=int, default=2000)
+    p.add_argument("--lr", type=float, default=4e-4)
+    p.add_argument("--num-slots", type=int, default=10)
+    p.add_argument("--fg-fraction", type=float, default=0.5)
+    p.add_argument("--eval-every", type=int, default=250)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, default=None)
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    suffix = "" if args.features == "onehot" else "_encoder"
+    out_path = args.out or RESULTS / f"object_discovery_dinosaur_check{suffix}.json"
+    train, held_out = get_frames(args)
+    if args.features == "onehot":
+        make = lambda f: onehot_features(f["segmentation"], 4, args.dim, args.noise, args.seed)  # noqa: E731
+    else:
+        make = lambda f: encoder_features(args.checkpoint, f["pixels"], 4)  # noqa: E731
+    f_train, f_eval = make(train), make(held_out)
+    # the committed DINOSAUR recipe (benchmarks/results/slots/dinosaur/command.txt), F = features
+    cfg = SlotTrainConfig(
+        model="dinosaur", slot_init="gaussian", num_slots=args.num_slots, slot_dim=64,
+        patch_size=4, vit_dim=f_train.shape[-1], vit_depth=1, vit_heads=1, decoder_hidden=128,
+        decoder_layers=3, batch_size=16, lr=args.lr, warmup_steps=200, total_steps=args.steps,
+        fg_fraction=args.fg_fraction, seed=args.seed, precision="fp32",
+    )  # fmt: skip
+    torch.manual_seed(cfg.seed)
+    size = train["pixels"].shape[-2]
+    model = build_slot_model(cfg, size)  # its (random) ViT is not used: features are given
+    pixels = train["pixels"].reshape(-1, *train["pixels"].shape[-3:])
+    background = background_image(pixels)
+    data = prepare_training_data(model, train["pixels"], background, cfg, features=f_train)
+    params = [p for n, p in model.named_parameters() if not n.startswith("extractor.")]
+    optim = torch.optim.Adam(params, lr=cfg.lr)
+    sched = torch.optim.lr_scheduler.LambdaLR(optim, lambda s: lr_factor(s, cfg))
+    gen = torch.Generator().manual_seed(cfg.seed)
+    rows, losses, wall = [], [], 0.0
+    model.train()
+    for step in range(1, cfg.total_steps + 1):
+        t0 = time.perf_counter()
+        loss = train_loss(model, sample_batch(data, cfg, gen), background, cfg, gen)
+        optim.zero_grad(set_to_none=True)
+        loss.backward()
+        nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+        optim.step()
+        sched.step()
+        wall += time.perf_counter() - t0
+        losses.append(float(loss.detach()))
+        if step % args.eval_every == 0 or step == cfg.total_steps:
+            metrics = evaluate_slot_model(model, held_out, seed=cfg.seed, features=f_eval)
+            model.eval()
+            with torch.no_grad():
+                masks = model(None, features=f_eval.flatten(0, 1)[:64]).masks
+            model.train()
+            rows.append({"step": step, "loss": sum(losses) / len(losses), **metrics,
+                         "mask_max_mean": float(masks.max(1).values.mean()),
+                         "images_per_s": step * cfg.batch_size / wall})  # fmt: skip
+            losses = []
+            print(json.dumps(rows[-1]), flush=True)
+    final = rows[-1]
+    out = {
+        "command": " ".join(
+            ["python", f"benchmarks/{Path(__file__).name}", *(argv or sys.argv[1:])]
+        ).replace(str(Path.home()), "~"),
+        "host": host_info(),
+        "features": args.features,
+        "feature_dim": int(f_train.shape[-1]),
+        "noise": args.noise if args.features == "onehot" else None,
+        "checkpoint": args.checkpoint.name if args.features == "encoder" else None,
+        "frames": {
+            "train": int(train.numel()),
+            "held_out": int(held_out.numel()),
+            "scene": args.scene if args.frames is None else "from --frames",
+        },  # fmt: skip
+        "config": dataclasses.asdict(cfg),
+        "steps": cfg.total_steps,
+        "train_images_per_s": final["images_per_s"],
+        "target_fg_ari": 0.9,
+        "results": {
+            "dinosaur": {k: final[k] for k in ("fg_ari", "mbo", "video_fg_ari", "mask_max_mean")},
+            "patch_ceiling": ceiling(held_out["segmentation"], cfg.patch_size),
+        },
+        "passed": final["fg_ari"] >= 0.9,
+        "learning_curve": rows,
+    }
+    out_path.write_text(json.dumps(out, indent=1))
+    return out
+
+
+if __name__ == "__main__":
+    result = main()
+    print(json.dumps(result["results"], indent=1))
