@@ -22,7 +22,10 @@ The loop, per iteration: collect one episode per env, update the normalisers, sc
 schedule), take 20 DDPG updates per episode, each followed by a soft target update (as in the
 authors' release, ``martius-lab/cid-in-rl``; ``--target-update episode`` moves the targets once
 per episode instead); every ``--eval-every``
-episodes run deterministic test episodes and write ``progress.csv`` and ``progress.png``.
+episodes run deterministic test episodes and write ``progress.csv`` and ``progress.png``. After
+every CAI model-training call, ``cai_calls.csv`` gets a row of held-out checks of the new model
+(detection AUC / AP on labelled episodes, held-out NLL, the share of stored episodes that moved
+the object; :class:`torchrl_oc.cai.CAICallDiagnostics`).
 
 Usage::
 
@@ -50,12 +53,15 @@ from torchrl.modules import ValueOperator
 from tqdm.auto import tqdm
 
 from torchrl_oc.cai import (
+    CALL_COLUMNS,
+    CAICallDiagnostics,
     CAIPrioritizedSampler,
     CAIRewardBonus,
     CAISchedule,
     CAIScorer,
     CAITrainer,
     CausalActionExploration,
+    load_or_make_held_out,
 )
 from torchrl_oc.data import GoalReachedReward, HERReplayBuffer
 from torchrl_oc.envs import make_env
@@ -149,6 +155,10 @@ class Config:
     cai_score_precision: Literal["auto", "bf16", "fp32"] = "auto"
     """CAI scoring precision (buffer rescoring and exploration candidates); auto = the training
     precision where that is bf16, else bf16 only where the host has native bf16"""
+    cai_diagnostics_episodes: int = 30
+    """after every CAI model-training call, append detection AUC/AP, held-out NLL and the share
+    of buffer episodes that moved the object to cai_calls.csv, on this many random and as many
+    scripted labelled episodes (made once, cached in logdir/cai_held_out.pt); 0: no checks"""
     cai_variance_head: str = "spectral"
     """CAI model variance head: spectral (the authors' release) or shared"""
     max_episode_steps: int = 50
@@ -170,6 +180,8 @@ def check_config(cfg: Config, parser: argparse.ArgumentParser) -> None:
         parser.error(f"unknown --env {cfg.env!r}; choose one of {', '.join(GOAL_ENVS)}")
     if cfg.target_update not in ("update", "episode"):
         parser.error(f"--target-update must be update or episode, got {cfg.target_update!r}")
+    if cfg.cai_diagnostics_episodes < 0:
+        parser.error(f"--cai-diagnostics-episodes must be >= 0, got {cfg.cai_diagnostics_episodes}")
     if cfg.cai_variance_head not in ("spectral", "shared"):
         parser.error(
             f"--cai-variance-head must be spectral or shared, got {cfg.cai_variance_head!r}"
@@ -259,6 +271,7 @@ class Agent:
             generator=torch.Generator().manual_seed(cfg.seed),
         )
         self.cai = None
+        self.cai_model = None
         explorer_scorer = None
         # torch.Generator objects cannot be sent to spawned collector workers: with several
         # workers the policy draws from the global RNG (such runs are not bit-reproducible)
@@ -267,6 +280,7 @@ class Agent:
             model = GaussianTransitionModel(
                 obs_dim, act_dim, goal_dim, variance_head=cfg.cai_variance_head
             )
+            self.cai_model = model
             bf16, score_dtype = cai_precisions(cfg)
             scorer = CAIScorer(
                 model,
@@ -397,6 +411,27 @@ def make_collector(cfg: Config, agent: Agent, episodes_done: int):
     return collector
 
 
+def make_diagnostics(cfg: Config, agent: Agent, env) -> CAICallDiagnostics | None:
+    """Held-out checks after each CAI model-training call (Fetch tasks with an object)."""
+    if agent.cai is None or cfg.cai_diagnostics_episodes == 0 or cfg.env == "FetchReach":
+        return None
+    held_out = load_or_make_held_out(
+        cfg.logdir / "cai_held_out.pt",
+        cfg.env,
+        episodes=cfg.cai_diagnostics_episodes,
+        max_steps=cfg.max_episode_steps,
+        progress=cfg.progress,
+    )
+    return CAICallDiagnostics(
+        held_out,
+        agent.cai_model,
+        agent.cai.loss_module,
+        env.action_spec,
+        num_samples=cfg.cai_samples,
+        autocast_dtype=agent.cai.scorer.autocast_dtype,
+    )
+
+
 def main(argv: list[str] | None = None) -> dict:
     cfg = parse_config(argv)
     torch.set_num_threads(cfg.threads)
@@ -415,6 +450,9 @@ def main(argv: list[str] | None = None) -> dict:
         agent.load_state_dict(state["agent"])
     collector.set_seed(cfg.seed + 1000 * run["episodes"])
     log = ProgressLog(cfg.logdir / "progress.csv", COLUMNS, rows=run["rows"])
+    diagnostics = make_diagnostics(cfg, agent, eval_env)
+    if diagnostics is not None:
+        calls = ProgressLog(cfg.logdir / "cai_calls.csv", CALL_COLUMNS, rows=run.get("cai_calls"))
     start = time.perf_counter() - run["wall_time_s"]
     bar = tqdm(
         total=cfg.episodes, initial=run["episodes"], disable=not cfg.progress, desc=cfg.variant
@@ -422,7 +460,11 @@ def main(argv: list[str] | None = None) -> dict:
     stats: dict = {}
     for batch in collector:
         n_episodes = int(batch["next", "done"].sum())
+        train_calls = agent.cai.train_calls if agent.cai is not None else 0
         agent.store(batch)
+        if diagnostics is not None and agent.cai.train_calls > train_calls:
+            calls.append(diagnostics(agent.cai))  # held-out checks of the new model
+            run["cai_calls"] = calls.rows
         run["episodes"] += n_episodes
         run["env_steps"] += batch.numel()
         if run["episodes"] > cfg.warmup_episodes:  # updates start after the warm-up
@@ -467,6 +509,7 @@ def main(argv: list[str] | None = None) -> dict:
     eval_env.close()
     summary = {**run, "cai_history": agent.cai.history if agent.cai is not None else []}
     summary.pop("rows")
+    summary.pop("cai_calls", None)
     (cfg.logdir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import math
 import sys
 import warnings
 from pathlib import Path
@@ -25,7 +26,8 @@ SMALL = [
     "--env", "FetchPush", "--warmup-episodes", "4", "--eval-every", "10",
     "--eval-episodes", "2", "--updates-per-episode", "2", "--batch-size", "32",
     "--cai-train-every", "4", "--cai-multiplier-initial", "0.25", "--cai-multiplier", "0.1",
-    "--cai-samples", "8", "--buffer-episodes", "40", "--no-progress",
+    "--cai-samples", "8", "--buffer-episodes", "40", "--cai-diagnostics-episodes", "1",
+    "--no-progress",
 ]  # fmt: skip
 
 
@@ -54,8 +56,17 @@ def test_smoke_run_of_every_variant(variant, tmp_path):
         assert [h["episode"] for h in summary["cai_history"]] == [3, 7, 11, 15, 19]
         assert summary["cai_history"][-1]["rescored"] == 20 * 50
         assert all(r["mean_cai"] == r["mean_cai"] for r in rows)  # not NaN
+        calls = ProgressLog.read(logdir / "cai_calls.csv")  # one row per model-training call
+        assert [r["episode"] for r in calls] == [3, 7, 11, 15, 19]
+        assert [r["model_steps"] for r in calls] == [
+            sum(h["steps"] for h in summary["cai_history"][: i + 1]) for i in range(5)
+        ]
+        assert all(0 <= r["auc"] <= 1 and 0 <= r["buffer_object_moved"] <= 1 for r in calls)
+        assert all(math.isfinite(r["held_out_nll"]) for r in calls)
+        assert [r["buffer_episodes"] for r in calls] == [4, 8, 12, 16, 20]
     else:
         assert summary["cai_history"] == []
+        assert not (logdir / "cai_calls.csv").exists()
 
 
 def _final_state(logdir: Path):
@@ -79,6 +90,14 @@ def test_resume_continues_exactly(variant, tmp_path):
         return [{k: repr(v) for k, v in row.items() if k != "wall_time_s"} for row in run["rows"]]
 
     assert evaluations(run_a) == evaluations(run_b)
+    if variant == "all":  # the checks after each model call: the same rows, none twice
+
+        def calls(logdir):
+            rows = ProgressLog.read(logdir / "cai_calls.csv")
+            return [{k: v for k, v in r.items() if not k.endswith("_s")} for r in rows]
+
+        assert [r["episode"] for r in calls(split)] == [3, 7]
+        assert calls(straight) == calls(split)
 
 
 def test_bad_input_is_refused_before_anything_is_written(tmp_path):

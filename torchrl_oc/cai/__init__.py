@@ -1,6 +1,7 @@
 """torchrl_oc.cai."""
 
 from torchrl_oc.cai.bonus import CAIRewardBonus
+from torchrl_oc.cai.diagnostics import CALL_COLUMNS, CAICallDiagnostics, load_or_make_held_out
 from torchrl_oc.cai.exploration import CausalActionExploration
 from torchrl_oc.cai.kl import (
     gaussian_entropy,
@@ -16,6 +17,8 @@ from torchrl_oc.cai.trainer import CAITrainer
 from torchrl_oc.cai.training import fit_transition_model
 
 __all__ = [
+    "CALL_COLUMNS",
+    "CAICallDiagnostics",
     "CAIPrioritizedSampler",
     "CAIRewardBonus",
     "CAISchedule",
@@ -25,6 +28,7 @@ __all__ = [
     "fit_transition_model",
     "gaussian_entropy",
     "kl_to_mixture",
+    "load_or_make_held_out",
     "pairwise_gaussian_kl",
     "product_kl_to_mixture",
     "variational_kl_to_mixture",
