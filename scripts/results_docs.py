@@ -1260,12 +1260,26 @@ def _eval_200(variant: str) -> str:
     return "-"
 
 
+PRESETS = ROOT / "examples" / "presets"
+
+
+def _preset_command(example: str, name: str, runs: str) -> str:
+    """The one command that reproduces results folder ``runs/name``: its preset, or (until the
+    preset file exists) where the run's own flags are."""
+    command = f"`python examples/{example}.py --preset {name} --seed K`"
+    if (PRESETS / example / f"{name}.json").exists():
+        return command
+    seed = next(iter(sorted((RESULTS / runs / name).glob("seed*/command.txt"))), None)
+    where = f"`{seed.relative_to(ROOT)}`" if seed else "the run's `command.txt`"
+    return f"{command} (preset being added; until then the flags in {where})"
+
+
 def _cai_command(name: str) -> str:
-    return f"`python examples/cai_ddpg_her.py --preset {name} --seed K`"
+    return _preset_command("cai_ddpg_her", name, "cai_rl/FetchPickAndPlace")
 
 
 def _smorl_command(name: str) -> str:
-    return f"`python examples/smorl.py --preset {name} --seed K`"
+    return _preset_command("smorl", name, "smorl")
 
 
 def _smorl_run(name: str) -> dict | None:

@@ -76,3 +76,17 @@ def test_no_machine_paths_or_host_marks_in_committed_text():
     for path in (README, *DOCS.rglob("*.md")):
         marks = HOST_MARKS.findall(path.read_text())
         assert not marks, f"{path.relative_to(ROOT)} uses host marks {set(marks)}: name the host"
+
+
+def test_readme_presets_exist():
+    """Every ``--preset NAME`` the README gives is a preset file, unless it says it is being added."""
+    presets = ROOT / "examples" / "presets"
+    for line in README.read_text().splitlines():
+        for cell in line.split(" | "):
+            if "preset being added" in cell:
+                continue
+            for example, name in re.findall(r"examples/(\w+)\.py [^`]*--preset ([\w.-]+)", cell):
+                assert (presets / example / f"{name}.json").exists(), (
+                    f"README.md runs {example}.py --preset {name}, but "
+                    f"examples/presets/{example}/{name}.json does not exist"
+                )
