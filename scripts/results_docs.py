@@ -296,15 +296,32 @@ def scoring_speed() -> list[str]:
     best, err = data["best"], data["bf16_vs_fp32"]
     memory = {row["dtype"]: row["peak_increase_mib"] for row in data["memory_100k_states"]}
     return [
-        f"**CAI scoring speed** (K=32, 4x256 tanh model, 2 CPU cores), {_run(data)}: "
+        f"**CAI scoring speed** (K={data['setup']['num_samples_K']}, {data['setup']['model']}), "
+        f"{_run(data)}: "
         f"fp32 {best['fp32']['best_states_per_s']:,.0f} states/s, "
         f"bf16 {best['bf16']['best_states_per_s']:,.0f} states/s "
         f"(goal {data['goal_states_per_s']:,}); bf16 vs fp32 score error max "
         f"{err['max_abs_error']:.4f}, mean {err['mean_abs_error']:.5f} nats; peak memory for 100k "
         f"states +{memory.get('fp32', float('nan')):.0f} MiB (fp32), "
-        f"+{memory.get('bf16', float('nan')):.0f} MiB (bf16).",
+        f"+{memory.get('bf16', float('nan')):.0f} MiB (bf16)." + _earlier_scoring(data),
         "",
     ]
+
+
+def _earlier_scoring(data: dict) -> str:
+    """The earlier runs that ``cai_scoring_speed.json`` keeps (``previous_runs``)."""
+    parts = []
+    for run in data.get("previous_runs", []):
+        best = run.get("best") or {}
+        speeds = ", ".join(
+            f"{dtype} {best[dtype]['best_states_per_s']:,.0f}" for dtype in best if best[dtype]
+        )
+        host = host_summary(run["host"]) if run.get("host") else "host not recorded"
+        load = run.get("load_avg_1min_start")
+        when = f"{run.get('started') or 'undated'}"
+        when += f", load {load:.1f}" if isinstance(load, (int, float)) else ""
+        parts.append(f"{speeds} states/s ({when}; {host})")
+    return f" Earlier runs: {'; '.join(parts)}." if parts else ""
 
 
 def env_throughput() -> list[str]:
