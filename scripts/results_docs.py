@@ -739,6 +739,30 @@ def object_discovery() -> list[str]:
     return lines
 
 
+def object_discovery_textured(name: str = "object_discovery_textured.json") -> list[str]:
+    """The textured scene (``benchmarks/object_discovery_textured.py``): every model's masks."""
+    data = _load(name)
+    if data is None:
+        return []
+    metrics = (("fg_ari", "image FG-ARI"), ("mbo", "image mBO"), ("video_fg_ari", "video FG-ARI"))
+    lines = [
+        f"**Object discovery on the textured scene** (held-out episodes with "
+        f"{', '.join(map(str, data.get('env', {}).get('n_objects', [])))} pucks; "
+        f"`benchmarks/results/{name}`), {_run(data)}:",
+        "",
+        "| model | " + " | ".join(label for _, label in metrics) + " | note |",
+        "|---|" + "---|" * (len(metrics) + 1),
+    ]
+    for model, r in data["results"].items():
+        values = " | ".join(_fmt(r.get(k), ".3f") for k, _ in metrics)
+        note = r.get("reason") or (f"{r['steps']} steps" if r.get("steps") else "")
+        lines.append(f"| {model.replace('_', ' ')} | {values} | {note} |")
+    targets = data.get("targets") or {}
+    if targets:
+        lines += ["", "Targets: " + "; ".join(f"`{k}` {v}" for k, v in targets.items()) + "."]
+    return [*lines, ""]
+
+
 def slot_presence(name: str = "slot_presence.json") -> list[str]:
     """Which slots of the committed encoder count as present, under each presence rule."""
     data = _load(name)
@@ -1263,8 +1287,8 @@ def _cai_success(name: str) -> str:
     reached = sum(r["episodes_to_0.9"] is not None for r in runs)
     return (
         f"{_per_seed({r['seed']: r['last_success_rate'] for r in runs})} at {at} episodes"
-        f"{' (partial)' if any(r['partial'] for r in runs) else ''}; best {best:.2f}; "
-        f"0.9 reached on {reached} of {len(runs)}"
+        f"{' (partial)' if any(r['partial'] for r in runs) else ''}; best {best:.2f}"
+        + (f"; 0.9 reached on {reached} of {len(runs)}" if len(runs) > 1 else "")
     )
 
 
@@ -1382,11 +1406,20 @@ def _discovery() -> str:
         data = _load(f"object_discovery_{name}.json")
         if data is not None:
             parts.append(f"{data['model']} {data['results'][data['results_key']]['fg_ari']:.3f}")
-    return (
+    shown = (
         "image FG-ARI on the committed easy scene: "
         + ", ".join(parts)
         + f" (block pattern {res['block_pattern']['fg_ari']:.3f})"
     )
+    textured = _load("object_discovery_textured.json")
+    if textured is not None:
+        found = [
+            f"{model.replace('_', ' ')} {r['fg_ari']:.3f}"
+            for model, r in textured["results"].items()
+            if r.get("fg_ari") is not None
+        ]
+        shown += "; on the textured scene: " + (", ".join(found) or "not measured yet")
+    return shown
 
 
 def claims() -> list[str]:
@@ -1530,6 +1563,7 @@ TOPICS = (
         "Object discovery",
         (
             object_discovery,
+            object_discovery_textured,
             figures("object_discovery*.png", "slots/slots.png", "slots/*/slots.png"),
             slot_presence,
         ),
