@@ -68,6 +68,7 @@ from torchrl_oc.envs import make_env
 from torchrl_oc.modules import GaussianTransitionModel, GoalConditionedMLP, RunningNormalizer
 from torchrl_oc.objectives import FlatSoftUpdate, GoalDDPGLoss, TransitionModelLoss
 from torchrl_oc.utils import ProgressLog, evaluate_goal_policy
+from torchrl_oc.utils.cli import load_presets
 from torchrl_oc.utils.plot import plot_runs
 from torchrl_oc.utils.precision import resolve_precision
 from torchrl_oc.utils.run_dir import (
@@ -133,6 +134,19 @@ class Config:
     """target <- polyak * target + (1 - polyak) * online, at each --target-update"""
     target_update: str = "update"
     """when the targets move: after every DDPG update (the authors' release) or once per episode"""
+    init: Literal["torchrl", "xavier"] = "torchrl"
+    """actor and critic weights: torchrl's default init, or xavier-uniform weights with zero
+    biases (the authors' release)"""
+    optimizers: Literal["fused", "separate"] = "fused"
+    """one fused Adam over actor and critic (their losses summed), or an Adam each with the
+    critic stepped first and the actor loss computed after that step (the authors' release)"""
+    normalizer_source: Literal["collected", "replay"] = "collected"
+    """what the observation / goal normalisers learn from: collected = every stored episode
+    (observations, desired and achieved goals); replay = every DDPG batch (observation and its
+    relabelled goal, so priority-weighted under CAI-P; the authors' release)"""
+    normalizer_warmup_batches: int = 200
+    """with --normalizer-source replay: replay batches fed to the normalisers before the first
+    DDPG update (the authors' release: 200)"""
     action_l2: float = 1.0
     """actor penalty on the squared action"""
     random_eps: float = -1.0
@@ -141,6 +155,9 @@ class Config:
     """Gaussian action noise, in units of the action bound"""
     her_ratio: float = 0.8
     """share of relabelled samples (replay_k = 4)"""
+    bonus_timing: Literal["next", "current"] = "next"
+    """which state's CAI rewards transition t (bonus, all, intrinsic): next = C(s_{t+1}) (the
+    paper), current = C(s_t) (the authors' release)"""
     cai_samples: int = 32
     """K, candidate actions of the CAI estimator"""
     cai_multiplier: float = -1.0
@@ -169,8 +186,17 @@ class Config:
     """show tqdm bars"""
 
 
+PRESETS = Path(__file__).resolve().parent / "presets" / "cai_ddpg_her"
+
+
 def parse_config(argv: list[str] | None = None) -> Config:
-    return parse_dataclass(Config, argv, description=__doc__.splitlines()[0], check=check_config)
+    return parse_dataclass(
+        Config,
+        argv,
+        description=__doc__.splitlines()[0],
+        check=check_config,
+        presets=load_presets(PRESETS),
+    )
 
 
 def check_config(cfg: Config, parser: argparse.ArgumentParser) -> None:
@@ -185,6 +211,10 @@ def check_config(cfg: Config, parser: argparse.ArgumentParser) -> None:
     if cfg.cai_variance_head not in ("spectral", "shared"):
         parser.error(
             f"--cai-variance-head must be spectral or shared, got {cfg.cai_variance_head!r}"
+        )
+    if cfg.normalizer_warmup_batches < 0:
+        parser.error(
+            f"--normalizer-warmup-batches must be >= 0, got {cfg.normalizer_warmup_batches}"
         )
     for name in ("episodes", "num_workers", "eval_episodes", "eval_every", "updates_per_episode"):
         if getattr(cfg, name) < 1:
@@ -226,6 +256,11 @@ class Agent:
         self.obs_norm, self.goal_norm = RunningNormalizer(obs_dim), RunningNormalizer(goal_dim)
         actor_net = GoalConditionedMLP(self.obs_norm, self.goal_norm, act_dim, tanh_output=True)
         critic_net = GoalConditionedMLP(self.obs_norm, self.goal_norm, 1, action_dim=act_dim)
+        if cfg.init == "xavier":  # before the loss copies the target networks
+            for layer in [*actor_net.modules(), *critic_net.modules()]:
+                if isinstance(layer, torch.nn.Linear):
+                    torch.nn.init.xavier_uniform_(layer.weight)
+                    torch.nn.init.zeros_(layer.bias)
         self.actor = TensorDictModule(
             actor_net, in_keys=["observation", "desired_goal"], out_keys=["action"]
         )
@@ -244,8 +279,16 @@ class Agent:
         self.loss.make_value_estimator(gamma=cfg.gamma)
         self.target_updater = FlatSoftUpdate(self.loss, eps=cfg.polyak)
         self.target_every_update = cfg.target_update == "update"
-        # one fused kernel for all parameters (the same Adam update as the per-tensor loop)
-        self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=cfg.lr, fused=True)
+        # fused kernels (the same Adam update as the per-tensor loop)
+        if cfg.optimizers == "fused":
+            self.optimizers = [torch.optim.Adam(self.loss.parameters(), lr=cfg.lr, fused=True)]
+        else:  # critic first, then actor
+            self.optimizers = [
+                torch.optim.Adam(list(params.values(True, True)), lr=cfg.lr, fused=True)
+                for params in (self.loss.value_network_params, self.loss.actor_network_params)
+            ]
+        self.normalize_from_replay = cfg.normalizer_source == "replay"
+        self.normalizer_warmup_batches = cfg.normalizer_warmup_batches
 
         v = cfg.variant
         capacity = cfg.buffer_episodes * cfg.max_episode_steps
@@ -255,10 +298,11 @@ class Agent:
             sampler = CAIPrioritizedSampler(capacity)
         else:
             sampler = RandomSampler()
+        score_key = ("next", "cai_score") if cfg.bonus_timing == "next" else "cai_score"
         if v in ("bonus", "all"):
-            transform = CAIRewardBonus(0.2, c_max=2.0)
+            transform = CAIRewardBonus(0.2, c_max=2.0, score_key=score_key)
         elif v == "intrinsic":
-            transform = CAIRewardBonus.intrinsic()
+            transform = CAIRewardBonus.intrinsic(score_key=score_key)
         else:
             transform = None
         self.rb = HERReplayBuffer(
@@ -329,9 +373,12 @@ class Agent:
         self.eval_scorer = None if self.cai is None else self.cai.scorer
 
     def store(self, batch) -> None:
-        """Update the normalisers with a collected batch and store it (scoring it for CAI)."""
-        self.obs_norm.update(batch["observation"])
-        self.goal_norm.update(torch.cat([batch["desired_goal"], batch["next", "achieved_goal"]]))
+        """Store a collected batch (scoring it for CAI); update the normalisers from it."""
+        if not self.normalize_from_replay:
+            self.obs_norm.update(batch["observation"])
+            self.goal_norm.update(
+                torch.cat([batch["desired_goal"], batch["next", "achieved_goal"]])
+            )
         if self.cai is not None:
             self.cai.extend(batch)
         else:
@@ -342,27 +389,54 @@ class Agent:
         if beta is not None:
             self.rb.sampler.beta = beta
         stats = torch.zeros(3)
+        if self.normalize_from_replay and n and float(self.obs_norm.count) == 0:
+            for _ in range(self.normalizer_warmup_batches):
+                self._normalize_from(self.rb.sample())
         for _ in range(n):
             sample = self.rb.sample()
-            out = self.loss(sample)
-            loss = out["loss_actor"] + out["loss_value"]
-            self.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            self.optimizer.step()
+            if self.normalize_from_replay:
+                self._normalize_from(sample)
+            out = self._step(sample)
             if isinstance(self.rb.sampler, PrioritizedSampler):
                 self.rb.update_priority(sample["index"], out["td_error"].sqrt())
             if self.target_every_update:
                 self.target_updater.step()
-            stats += torch.stack([out["loss_actor"], out["loss_value"], out["pred_value"].mean()])
+            stats += torch.stack(
+                [out["loss_actor"], out["loss_value"], out["pred_value"].mean()]
+            ).detach()
         if not self.target_every_update and n:
             self.target_updater.step()
         stats /= max(n, 1)
         return dict(zip(("loss_actor", "loss_value", "q"), stats.tolist()))
 
+    def _normalize_from(self, sample) -> None:
+        self.obs_norm.update(sample["observation"])
+        self.goal_norm.update(sample["desired_goal"])  # the relabelled goal
+
+    def _step(self, sample) -> dict:
+        """One actor and critic update: summed losses and one Adam, or critic then actor."""
+        if len(self.optimizers) == 1:
+            out = self.loss(sample)
+            self.optimizers[0].zero_grad(set_to_none=True)
+            (out["loss_actor"] + out["loss_value"]).backward()
+            self.optimizers[0].step()
+            return out
+        critic_opt, actor_opt = self.optimizers
+        self.loss.sync_target_buffers()
+        loss_value, out = self.loss.loss_value(sample)
+        critic_opt.zero_grad(set_to_none=True)
+        loss_value.backward()
+        critic_opt.step()
+        loss_actor, _ = self.loss.loss_actor(sample)  # with the updated critic
+        actor_opt.zero_grad(set_to_none=True)
+        loss_actor.backward()
+        actor_opt.step()
+        return {**out, "loss_actor": loss_actor.detach(), "loss_value": loss_value.detach()}
+
     def state_dict(self) -> dict:
         state = {
             "loss": self.loss.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
+            "optimizer": [o.state_dict() for o in self.optimizers],
             "obs_norm": self.obs_norm.state_dict(),
             "goal_norm": self.goal_norm.state_dict(),
             "explore_rng": None
@@ -379,7 +453,15 @@ class Agent:
 
     def load_state_dict(self, state: dict) -> None:
         self.loss.load_state_dict(state["loss"])
-        self.optimizer.load_state_dict(state["optimizer"])
+        saved = state["optimizer"]
+        saved = saved if isinstance(saved, list) else [saved]  # checkpoints before --optimizers
+        if len(saved) != len(self.optimizers):
+            raise ValueError(
+                f"the checkpoint holds {len(saved)} optimisers, this --optimizers "
+                f"{len(self.optimizers)}: resume with the run's own --optimizers."
+            )
+        for optimizer, opt_state in zip(self.optimizers, saved):
+            optimizer.load_state_dict(opt_state)
         self.obs_norm.load_state_dict(state["obs_norm"])
         self.goal_norm.load_state_dict(state["goal_norm"])
         if state["explore_rng"] is not None and self.policy.generator is not None:

@@ -220,3 +220,112 @@ def test_results_collector_counts_a_float32_rate_as_reaching_its_level():
     rows = [{"episodes": 100, "success_rate": 0.88}, {"episodes": 200, "success_rate": rate}]
     assert results.first_reaching(rows, 0.9) == 200
     assert results.first_reaching(rows, 0.95) is None
+
+
+def _agent(tmp_path, *flags):
+    cfg = example.parse_config([*SMALL, *flags, "--logdir", str(tmp_path)])
+    torch.manual_seed(cfg.seed)
+    env = example.make_env(cfg.env)
+    env.set_seed(0)
+    agent = example.Agent(cfg, env)
+    episode = env.rollout(cfg.max_episode_steps, break_when_any_done=False)
+    env.close()
+    return cfg, agent, episode
+
+
+@pytest.mark.parametrize("timing", ["next", "current"])
+def test_bonus_timing(timing, tmp_path):
+    """next: transition t gets C(s_{t+1}) (the paper); current: C(s_t) (the release)."""
+    _, agent, episode = _agent(tmp_path, "--variant", "bonus", "--bonus-timing", timing)
+    episode["cai_score"] = torch.linspace(0, 3, 50).unsqueeze(-1)
+    episode["next", "cai_score"] = torch.linspace(3, 0, 50).unsqueeze(-1)
+    agent.rb.extend(episode.unsqueeze(0))
+    sample = agent.rb.sample()
+    miss = torch.linalg.vector_norm(
+        sample["next", "achieved_goal"] - sample["desired_goal"], dim=-1
+    )
+    task = -(miss > 0.05).float().unsqueeze(-1)
+    score = sample["cai_score"] if timing == "current" else sample["next", "cai_score"]
+    expected = (task + 0.2 * score.clamp(0, 2)).clamp(max=0)
+    assert torch.allclose(sample["next", "reward"], expected)
+
+
+@pytest.mark.parametrize("source", ["collected", "replay"])
+def test_normalizer_source(source, tmp_path):
+    _, agent, episode = _agent(
+        tmp_path, "--normalizer-source", source, "--normalizer-warmup-batches", "3"
+    )
+    agent.store(episode.unsqueeze(0))
+    stored = 50 if source == "collected" else 0
+    assert float(agent.obs_norm.count) == stored
+    agent.update(2)
+    # replay: 3 warm-up batches before the first update, then every update's batch (32 each)
+    assert float(agent.obs_norm.count) == (stored if source == "collected" else 5 * 32)
+    assert float(agent.goal_norm.count) == (2 * stored if source == "collected" else 5 * 32)
+    agent.update(1)  # no second warm-up
+    assert float(agent.obs_norm.count) == (stored if source == "collected" else 6 * 32)
+
+
+def test_xavier_init(tmp_path):
+    _, agent, _ = _agent(tmp_path, "--init", "xavier")
+    _, default, _ = _agent(tmp_path, "--init", "torchrl")
+    for net in (agent.loss.actor_network, agent.loss.value_network):
+        layers = [m for m in net.modules() if isinstance(m, torch.nn.Linear)]
+        assert len(layers) == 4
+        for layer in layers:
+            bound = math.sqrt(6 / (layer.in_features + layer.out_features))
+            assert torch.all(layer.bias == 0) and layer.weight.abs().max() <= bound
+    assert any(
+        bool((m.bias != 0).any())
+        for m in default.loss.actor_network.modules()
+        if isinstance(m, torch.nn.Linear)
+    )
+    # the targets start from the initialised weights
+    online = agent.loss.value_network_params.flatten_keys()
+    target = agent.loss.target_value_network_params.flatten_keys()
+    assert all(torch.equal(online[k], target[k]) for k in online.keys())
+
+
+def test_separate_optimizers_step_the_critic_first(tmp_path):
+    """The critic's step is the fused one's; the actor's loss then sees the updated critic."""
+    agents = {}
+    for mode in ("fused", "separate"):
+        _, agent, episode = _agent(tmp_path, "--optimizers", mode)
+        agent.store(episode.unsqueeze(0))
+        agent.update(1)
+        agents[mode] = agent
+    fused, separate = agents["fused"], agents["separate"]
+    assert len(fused.optimizers) == 1 and len(separate.optimizers) == 2
+
+    def flat(params):
+        return torch.cat([v.detach().flatten() for v in params.values(True, True)])
+
+    assert torch.allclose(
+        flat(fused.loss.value_network_params), flat(separate.loss.value_network_params)
+    )
+    assert not torch.allclose(
+        flat(fused.loss.actor_network_params), flat(separate.loss.actor_network_params)
+    )
+    state = separate.state_dict()
+    _, fresh, _ = _agent(tmp_path, "--optimizers", "separate")
+    fresh.load_state_dict(state)
+    assert fresh.optimizers[1].state_dict()["state"].keys() == state["optimizer"][1]["state"].keys()
+    with pytest.raises(ValueError, match="resume with the run's own --optimizers"):
+        fused.load_state_dict(state)
+
+
+def test_release_preset_runs_and_resumes_exactly(tmp_path):
+    cfg = example.parse_config(["--preset", "release", "--logdir", str(tmp_path)])
+    assert (cfg.variant, cfg.bonus_timing, cfg.normalizer_source) == ("all", "current", "replay")
+    assert (cfg.init, cfg.optimizers, cfg.cai_multiplier) == ("xavier", "separate", 2.0)
+    args = ["--preset", "release", *SMALL, "--eval-every", "4", "--checkpoint-every", "4"]
+    args += ["--normalizer-warmup-batches", "2"]
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    example.main([*args, "--episodes", "8", "--logdir", str(straight)])
+    example.main([*args, "--episodes", "4", "--logdir", str(split)])
+    example.main([*args, "--episodes", "8", "--logdir", str(split), "--resume"])
+    (loss_a, run_a), (loss_b, run_b) = _final_state(straight), _final_state(split)
+    for key in loss_a:
+        assert torch.equal(loss_a[key], loss_b[key]), key
+    assert run_a["rows"][-1]["success_rate"] == run_b["rows"][-1]["success_rate"]
+    assert json.loads((straight / "config.json").read_text())["optimizers"] == "separate"
