@@ -289,6 +289,39 @@ def influence_detection_other_seeds() -> list[str]:
     return ["Other seeds:", "", *lines, ""] if lines else []
 
 
+def influence_detection_slots(name: str = "influence_detection_slots.json") -> list[str]:
+    """CAI from pixels (``benchmarks/influence_detection_slots.py``): the same CAI on the true
+    puck states and on the committed encoder's slots, per number of pucks."""
+    data = _load(name)
+    if data is None:
+        return []
+
+    def auc_ap(m: dict | None) -> str:
+        if not m or m.get("auc") is None:
+            return (m or {}).get("note", "-")
+        return f"{m['auc']:.3f} / {m['ap']:.3f}"
+
+    rows = []
+    for n, r in data["results"].items():
+        timing = r.get("timing_per_frame_1_thread") or {}
+        rows.append(
+            f"| {n} | {auc_ap(r.get('state'))} | {auc_ap(r.get('slots'))} | "
+            f"{auc_ap(r.get('slots_where_puck_seen'))} | "
+            f"{_fmt((r.get('coverage') or {}).get('puck_entity_seen'))} | "
+            f"{_fmt(timing.get('total_ms'), '.1f')} |"
+        )
+    return [
+        f"**CAI from pixels** (MultiObjectRearrange push with control labels; the encoder "
+        f"`{data.get('encoder', '-')}`; `benchmarks/results/{name}`), {_run(data)}:",
+        "",
+        "| pucks | AUC / AP, true state | AUC / AP, slots | AUC / AP, slots where the puck is "
+        "seen | share of steps the puck is seen | encode + score (ms / frame) |",
+        "|---|---|---|---|---|---|",
+        *rows,
+        "",
+    ]
+
+
 def scoring_speed() -> list[str]:
     data = _load("cai_scoring_speed.json")
     if data is None:
@@ -1538,6 +1571,7 @@ TOPICS = (
         (
             influence_detection,
             influence_detection_other_seeds,
+            influence_detection_slots,
             figures("influence_detection.png", "influence_detection_seed*/*.png"),
             scoring_speed,
             model_update,
