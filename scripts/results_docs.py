@@ -210,7 +210,12 @@ def _latency_history(data: dict) -> str:
         f"{_fmt(r.get('latency_ms'), '.1f')} ms eager / "
         f"{_fmt(r.get('latency_ms_compiled'), '.1f')} ms compiled with training timed at "
         f"{_fmt(r.get('train_images_per_s_measured'), '.0f')} images/s "
-        f"({r.get('written') or 'undated'}, 1-min load {_fmt(r.get('latency_load_average'), '.1f')})"
+        f"({r.get('written') or 'undated'}, "
+        + (
+            f"host: {host_summary(r['host'])})"
+            if r.get("host")
+            else f"1-min load {_fmt(r.get('latency_load_average'), '.1f')}; host not recorded)"
+        )
         for r in rows
     ]
     return (
