@@ -24,6 +24,7 @@ from torchrl_oc.modules.slot_checkpoint import (
 )
 from torchrl_oc.modules.slot_mixer_decoder import SlotMixerDecoder
 from torchrl_oc.modules.slot_segmenter import SlotSegmenter
+from torchrl_oc.modules.slot_transition_model import SlotTransitionModel
 from torchrl_oc.modules.soft_position_embedding import SoftPositionEmbedding, coordinate_grid
 from torchrl_oc.modules.spatial_broadcast_decoder import SpatialBroadcastDecoder
 from torchrl_oc.modules.transition_model import GaussianTransitionModel
@@ -48,6 +49,7 @@ __all__ = [
     "SlotAutoencoder",
     "SlotAutoencoderOutput",
     "SlotSegmenter",
+    "SlotTransitionModel",
     "SlotGoalActor",
     "SlotGoalCritic",
     "SlotGoalNetwork",
