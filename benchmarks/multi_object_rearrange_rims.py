@@ -22,7 +22,6 @@ Writes ``benchmarks/results/multi_object_rearrange_rims.json``.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import sys
 from pathlib import Path
@@ -32,15 +31,13 @@ import torch
 
 from torchrl_oc.envs._rearrange_scene import TABLE_CENTER
 from torchrl_oc.envs.multi_object_rearrange import MultiObjectRearrangeEnv
+from torchrl_oc.smorl.config import WORKSPACES
+from torchrl_oc.utils.host import host_info
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results" / "multi_object_rearrange_rims.json"
-_spec = importlib.util.spec_from_file_location("smorl_example", ROOT / "examples" / "smorl.py")
-_example = importlib.util.module_from_spec(_spec)
-sys.modules["smorl_example"] = _example
-_spec.loader.exec_module(_example)
-#: examples/smorl.py's --workspace choices (MultiObjectRearrange's hand_range / rim_range)
-WORKSPACES = _example.WORKSPACES
+# WORKSPACES: examples/smorl.py's --workspace choices (MultiObjectRearrange's hand_range /
+# rim_range), from torchrl_oc.smorl.config
 
 
 def count(workspace: dict, fix: bool, steps: int, n_objects: int, seed: int) -> dict:
@@ -87,6 +84,7 @@ def main() -> None:
         print(name, json.dumps(results[name]), flush=True)
     out = {
         "command": "python benchmarks/multi_object_rearrange_rims.py " + " ".join(sys.argv[1:]),
+        "host": host_info(),
         "n_objects": args.n_objects,
         "action_scale": 0.1,
         "episode_steps": 20,

@@ -20,36 +20,35 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import importlib.util
 import json
 import sys
 from pathlib import Path
 
 import torch
 
+from torchrl_oc.smorl import SMORLAgent, SMORLConfig, SMORLEvaluator, parse_config, pretrain_data
+from torchrl_oc.utils.host import host_info
 from torchrl_oc.utils.run_dir import saved_config_argv
 
 ROOT = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("smorl_example", ROOT / "examples" / "smorl.py")
-example = importlib.util.module_from_spec(_spec)
-sys.modules["smorl_example"] = example
-_spec.loader.exec_module(example)
 
 
-def load_config(run_dir: Path) -> example.Config:
+def load_config(run_dir: Path) -> SMORLConfig:
     saved = json.loads((run_dir / "config.json").read_text())
     # a run older than the env's rim fix (2026-12-21) is evaluated on the env it trained on
     saved.setdefault("rim_clamp", "False")
-    return example.parse_config(saved_config_argv(example.Config, saved))
+    # and a run older than --precision in the precision it ran in
+    saved.setdefault("precision", "bf16" if saved.get("bf16") == "True" else "fp32")
+    return parse_config(saved_config_argv(SMORLConfig, saved))
 
 
-def load_agent(run_dir: Path) -> tuple[example.Config, example.Agent, dict]:
+def load_agent(run_dir: Path) -> tuple[SMORLConfig, SMORLAgent, dict]:
     """The run's config, its agent with the checkpoint's networks, and the checkpoint."""
     cfg = load_config(run_dir)
     if cfg.policy != "attention":
         sys.exit("Only attention policies are evaluated by composition.")
     state = torch.load(run_dir / "checkpoint" / "state.pt", weights_only=False)
-    agent = example.Agent(cfg, example.pretrain_data(cfg))
+    agent = SMORLAgent(cfg, pretrain_data(cfg))
     agent.loss.load_state_dict(state["agent"]["loss"])
     return cfg, agent, state
 
@@ -75,7 +74,7 @@ def main() -> None:
             eval_episodes=args.episodes,
             eval_stop_when_solved=not args.full_attempts,
         )
-        evaluator = example.Evaluator(eval_cfg, agent)
+        evaluator = SMORLEvaluator(eval_cfg, agent)
         ev = evaluator(int(state["run"]["env_steps"]))
         evaluator.close()
         ev["ratio_to_passive"] = ev["avg_final_distance"] / ev["passive_distance"]
@@ -83,6 +82,7 @@ def main() -> None:
         print(n, json.dumps(ev), flush=True)
     out = {
         "command": "python benchmarks/smorl_eval_ood.py " + " ".join(sys.argv[1:]),
+        "host": host_info(),
         "trained_n_objects": cfg.n_objects,
         "stop_when_solved": not args.full_attempts,
         "checkpoint_env_steps": int(state["run"]["env_steps"]),

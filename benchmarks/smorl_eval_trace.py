@@ -48,6 +48,8 @@ import torch
 from torchrl.envs import ExplorationType
 
 from torchrl_oc.envs._rearrange_scene import PUCK_RADIUS, TABLE_CENTER
+from torchrl_oc.smorl import SMORLEvaluator
+from torchrl_oc.smorl.config import horizon
 from torchrl_oc.utils.host import host_info
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -56,7 +58,6 @@ _spec = importlib.util.spec_from_file_location(
 )
 ood = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(ood)
-example = ood.example
 _spec = importlib.util.spec_from_file_location(
     "smorl_training_subgoals", ROOT / "benchmarks" / "smorl_training_subgoals.py"
 )
@@ -199,7 +200,7 @@ def main() -> None:
         sys.exit("The per-puck attribution needs ground-truth slots (sub-goal k = puck k).")
     if args.eval_protocol != "run":
         cfg = dataclasses.replace(cfg, eval_protocol=args.eval_protocol)
-    evaluator = example.Evaluator(dataclasses.replace(cfg, eval_episodes=1), agent)
+    evaluator = SMORLEvaluator(dataclasses.replace(cfg, eval_episodes=1), agent)
     composer = evaluator.composer
     sim = evaluator.env.base_env.sim
     exploration = ExplorationType.RANDOM if args.stochastic else ExplorationType.DETERMINISTIC
@@ -230,7 +231,7 @@ def main() -> None:
         "checkpoint_updates": int(state["run"]["updates"]),
         "episodes": args.episodes,
         "actions": "sampled" if args.stochastic else "deterministic (the mean)",
-        "horizon": example.horizon(cfg),
+        "horizon": horizon(cfg),
         "solved_threshold": cfg.solved_threshold,
         "ratio_to_passive": mean(final_d) / mean(initial_d),
         "pucks_solved_at_some_point": mean(ever),

@@ -22,7 +22,6 @@ Writes ``benchmarks/results/smorl_exploration.json``.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import sys
 from pathlib import Path
@@ -31,12 +30,12 @@ import torch
 from torchrl.envs import ExplorationType, set_exploration_type
 from tqdm.auto import tqdm
 
+from torchrl_oc.smorl import SMORLAgent, parse_config, pretrain_data, train_env_factory
+from torchrl_oc.smorl.config import horizon
+from torchrl_oc.utils.host import host_info
+
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results" / "smorl_exploration.json"
-_spec = importlib.util.spec_from_file_location("smorl_example", ROOT / "examples" / "smorl.py")
-example = importlib.util.module_from_spec(_spec)
-sys.modules["smorl_example"] = example
-_spec.loader.exec_module(example)
 
 #: (behaviour, initial policy scale); the scale is unused by the random behaviour
 BEHAVIOURS = (("random", None), ("policy", 0.2), ("policy", 1.0))
@@ -47,12 +46,12 @@ def moved_share(n_objects: int, action_scale: float, behaviour: str, init_scale,
     argv += ["--pretrain-steps", "300", "--seed", str(args.seed), "--no-progress"]
     if init_scale is not None:
         argv += ["--init-scale", str(init_scale)]
-    cfg = example.parse_config([*argv, "--logdir", "unused"])
+    cfg = parse_config([*argv, "--logdir", "unused"])
     torch.manual_seed(args.seed)
-    agent = example.Agent(cfg, example.pretrain_data(cfg))
-    env = example.train_env_factory(cfg, agent)()
+    agent = SMORLAgent(cfg, pretrain_data(cfg))
+    env = train_env_factory(cfg, agent)()
     env.set_seed(args.seed + 5)
-    steps, moved = example.horizon(cfg), 0
+    steps, moved = horizon(cfg), 0
     for _ in range(args.episodes):
         with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
             td = env.rollout(steps) if behaviour == "random" else env.rollout(steps, agent.actor)
@@ -93,6 +92,7 @@ def main(argv=None) -> dict:
         tqdm.write(f"{rows[-1]}")
     result = {
         "command": "python benchmarks/smorl_exploration.py " + " ".join(argv or sys.argv[1:]),
+        "host": host_info(),
         "episode_steps": 20,
         "moved_cm": args.moved_cm,
         "rows": rows,

@@ -38,18 +38,13 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_oc.envs._rearrange_scene import TABLE_CENTER, TABLE_HALF_EXTENT
+from torchrl_oc.smorl.config import WORKSPACES
+from torchrl_oc.utils.host import host_info
 
 
 def rim_range(config: dict) -> torch.Tensor:
     """The half extents of the run's rims (``examples/smorl.py --workspace``)."""
-    import importlib.util
-
-    path = Path(__file__).resolve().parents[1] / "examples" / "smorl.py"
-    spec = importlib.util.spec_from_file_location("smorl_example", path)
-    example = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("smorl_example", example)
-    spec.loader.exec_module(example)
-    rims = example.WORKSPACES[config.get("workspace", "table")]["rim_range"]
+    rims = WORKSPACES[config.get("workspace", "table")]["rim_range"]
     return torch.as_tensor(TABLE_HALF_EXTENT if rims is None else rims, dtype=torch.float32)
 
 
@@ -167,6 +162,7 @@ def main() -> None:
         print(json.dumps(row), flush=True)
     out = {
         "command": "python benchmarks/smorl_training_subgoals.py " + " ".join(sys.argv[1:]),
+        "host": host_info(),
         "horizon": horizon,
         "solved_threshold": threshold,
         "env_steps": steps,

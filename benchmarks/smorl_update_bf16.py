@@ -34,6 +34,8 @@ from pathlib import Path
 
 import torch
 
+from torchrl_oc.smorl import SMORLAgent, parse_config, pretrain_data
+
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results" / "smorl_update_bf16.json"
 _spec = importlib.util.spec_from_file_location(
@@ -42,7 +44,6 @@ _spec = importlib.util.spec_from_file_location(
 compile_bench = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(compile_bench)
 speed = compile_bench.speed
-example = speed.example
 
 
 def main() -> None:
@@ -59,15 +60,13 @@ def main() -> None:
     torch.set_num_threads(1)
     argv = ["--n-objects", str(args.n_objects), "--pretrain-steps", "500"]
     argv += [] if args.eager else ["--compile"]
-    cfg = example.parse_config(
-        [*argv, "--batch-size", str(args.batch_sizes[0]), "--precision", "fp32"]
-    )
-    fp32 = example.Agent(cfg, example.pretrain_data(cfg))
+    cfg = parse_config([*argv, "--batch-size", str(args.batch_sizes[0]), "--precision", "fp32"])
+    fp32 = SMORLAgent(cfg, pretrain_data(cfg))
     speed.fill(fp32, cfg, args.fill_steps)
-    cfg_bf16 = example.parse_config(
+    cfg_bf16 = parse_config(
         [*argv, "--batch-size", str(args.batch_sizes[0]), "--precision", "bf16"]
     )
-    bf16 = example.Agent(cfg_bf16, example.pretrain_data(cfg_bf16))
+    bf16 = SMORLAgent(cfg_bf16, pretrain_data(cfg_bf16))
     bf16.rb = fp32.rb  # one buffer: the same batches
     results = []
     for batch_size in args.batch_sizes:

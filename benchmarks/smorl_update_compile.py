@@ -36,6 +36,8 @@ from pathlib import Path
 
 import torch
 
+from torchrl_oc.smorl import SMORLAgent, parse_config, pretrain_data
+
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results" / "smorl_update_speed_compile.json"
 _spec = importlib.util.spec_from_file_location(
@@ -43,7 +45,6 @@ _spec = importlib.util.spec_from_file_location(
 )
 speed = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(speed)
-example = speed.example
 
 
 def grads(agent, fn, batch, seed: int) -> tuple[torch.Tensor, list[torch.Tensor]]:
@@ -99,8 +100,8 @@ def main() -> None:
     results = []
     for policy in args.policies:
         argv = ["--policy", policy, "--n-objects", str(args.n_objects), "--pretrain-steps", "500"]
-        cfg = example.parse_config([*argv, "--batch-size", str(args.batch_size), "--compile"])
-        agent = example.Agent(cfg, example.pretrain_data(cfg))
+        cfg = parse_config([*argv, "--batch-size", str(args.batch_size), "--compile"])
+        agent = SMORLAgent(cfg, pretrain_data(cfg))
         speed.fill(agent, cfg, args.fill_steps)
         compiled_fn = agent._loss_terms
         t0 = time.perf_counter()

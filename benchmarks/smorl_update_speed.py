@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import functools
-import importlib.util
 import json
 import os
 import platform
@@ -28,18 +27,18 @@ from pathlib import Path
 
 import torch
 
+from torchrl_oc.smorl import SMORLAgent, parse_config, pretrain_data, train_env_factory
+from torchrl_oc.smorl.config import episode_steps
+from torchrl_oc.utils.host import host_info
+
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results" / "smorl_update_speed.json"
-_spec = importlib.util.spec_from_file_location("smorl_example", ROOT / "examples" / "smorl.py")
-example = importlib.util.module_from_spec(_spec)
-sys.modules["smorl_example"] = example
-_spec.loader.exec_module(example)
 
 
 def fill(agent, cfg, steps: int) -> None:
-    env = example.train_env_factory(cfg, agent)()
+    env = train_env_factory(cfg, agent)()
     env.set_seed(cfg.seed)
-    n = example.episode_steps(cfg)
+    n = episode_steps(cfg)
     with torch.no_grad():
         for _ in range(max(1, steps // n)):
             agent.rb.extend(env.rollout(n, agent.actor))
@@ -57,6 +56,7 @@ def write_results(path: Path, script: str, n_objects: int, results: list, note: 
     """Write a benchmark's rows with the command, machine, torch version and ``note``."""
     out = {
         "command": f"python benchmarks/{script} " + " ".join(sys.argv[1:]),
+        "host": host_info(),
         "machine": {"cpu_count": os.cpu_count(), "threads": 1, "python": platform.python_version()},
         "torch": torch.__version__,
         "n_objects": n_objects,
@@ -80,8 +80,8 @@ def main() -> None:
     results = []
     for policy in args.policies:
         base = ["--policy", policy, "--n-objects", str(args.n_objects), "--pretrain-steps", "500"]
-        cfg = example.parse_config([*base, "--batch-size", str(args.batch_sizes[0])])
-        agent = example.Agent(cfg, example.pretrain_data(cfg))
+        cfg = parse_config([*base, "--batch-size", str(args.batch_sizes[0])])
+        agent = SMORLAgent(cfg, pretrain_data(cfg))
         t0 = time.perf_counter()
         fill(agent, cfg, args.fill_steps)
         fill_s = time.perf_counter() - t0

@@ -1,9 +1,14 @@
-"""Smoke runs of examples/smorl.py: each mode, exact resume, and the bad-input errors."""
+"""Smoke runs of examples/smorl.py (as a script): each mode, exact resume, the bad-input errors;
+and the pieces of torchrl_oc.smorl it composes (config, agent, envs, evaluation)."""
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import json
+import os
+import re
+import subprocess
 import sys
 import warnings
 from pathlib import Path
@@ -12,20 +17,53 @@ import numpy as np
 import pytest
 import torch
 
-from torchrl_oc.smorl import UniformGoalBox
+from torchrl_oc.smorl import (
+    SMORLAgent,
+    SMORLEvaluator,
+    UniformGoalBox,
+    init_networks,
+    make_flat_env,
+    pretrain_data,
+    train_env_factory,
+)
+from torchrl_oc.smorl import parse_config as parse_smorl_config
+from torchrl_oc.smorl.config import chain_subgoals, episode_steps, permanence
 from torchrl_oc.utils import ProgressLog, precision
+from torchrl_oc.utils.cli import load_presets
 
 _ROOT = Path(__file__).resolve().parents[2]
-_PATH = _ROOT / "examples" / "smorl.py"
-_spec = importlib.util.spec_from_file_location("smorl_example", _PATH)
-example = importlib.util.module_from_spec(_spec)
-sys.modules["smorl_example"] = example  # dataclasses look the module up
-_spec.loader.exec_module(example)
+EXAMPLE = _ROOT / "examples" / "smorl.py"
+PRESETS = load_presets(_ROOT / "examples" / "presets" / "smorl")
 _tspec = importlib.util.spec_from_file_location(
     "smorl_eval_trace", _ROOT / "benchmarks" / "smorl_eval_trace.py"
 )
 trace_bench = importlib.util.module_from_spec(_tspec)
 _tspec.loader.exec_module(trace_bench)
+
+
+def parse_config(argv):
+    """The example's parser: the library's, with the example's presets."""
+    return parse_smorl_config(argv, presets=PRESETS)
+
+
+def run_example(argv, *, fails: bool = False) -> dict | str:
+    """``python examples/smorl.py ARGV`` in a subprocess (one torch thread): its
+    ``summary.json``, or with ``fails=True`` its stderr (it must exit with an error)."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl"}
+    out = subprocess.run(
+        [sys.executable, str(EXAMPLE), *map(str, argv)],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=_ROOT,
+    )
+    if fails:
+        assert out.returncode != 0, out.stdout[-2000:]
+        return out.stderr
+    assert out.returncode == 0, out.stderr[-4000:]
+    logdir = Path(argv[argv.index("--logdir") + 1])
+    return json.loads((logdir / "summary.json").read_text())
+
 
 # small but complete: pre-training fit, warm-up, updates with relabelling, evaluations, checkpoint
 SMALL = [
@@ -43,46 +81,32 @@ def one_thread():
     torch.set_num_threads(threads)
 
 
+# each run is a subprocess (about 10 s of imports on the shared cores): the rarer modes are slow
 @pytest.mark.parametrize(
     "extra",
     [
-        ["--policy", "attention"],
-        [
-            "--policy",
-            "attention",
-            "--mode",
-            "push",
-            "--eval-n-objects",
-            "2",
-            "--learned-queries",
-            "1",
-        ],
-        ["--policy", "flat"],
-        ["--policy", "attention", "--aggregation", "concat"],
-        [
-            "--policy",
-            "attention",
-            "--hand-start",
-            "random",
-            "--chain-subgoals",
-            "0",
-            "--workspace",
-            "reachable",
-            "--goal-density",
-            "per_object",
-        ],
+        pytest.param(["--policy", "attention"], id="attention"),
+        pytest.param(
+            ["--policy", "attention", "--mode", "push", "--eval-n-objects", "2",
+             "--learned-queries", "1"],
+            id="attention-push-ood", marks=pytest.mark.slow,
+        ),
+        pytest.param(["--policy", "flat"], id="flat"),
+        pytest.param(
+            ["--policy", "attention", "--aggregation", "concat"],
+            id="concat-ablation", marks=pytest.mark.slow,
+        ),
+        pytest.param(
+            ["--policy", "attention", "--hand-start", "random", "--chain-subgoals", "0",
+             "--workspace", "reachable", "--goal-density", "per_object", "--eval-protocol",
+             "authors"],
+            id="random-hand-chained-reachable-per-object-goals-authors-eval",
+        ),
     ],
-    ids=[
-        "attention",
-        "attention-push-ood",
-        "flat",
-        "concat-ablation",
-        "random-hand-chained-reachable-per-object-goals",
-    ],
-)
+)  # fmt: skip
 def test_smoke_run_of_each_mode(extra, tmp_path):
     logdir = tmp_path / "run"
-    summary = example.main([*SMALL, *extra, "--steps", "80", "--logdir", str(logdir)])
+    summary = run_example([*SMALL, *extra, "--steps", "80", "--logdir", str(logdir)])
     assert summary["env_steps"] == 80
     assert summary["updates"] == (80 - 40) // 4
     rows = ProgressLog.read(logdir / "progress.csv")
@@ -99,21 +123,21 @@ def test_smoke_run_of_each_mode(extra, tmp_path):
 
 
 def test_chain_subgoals_default_is_one_composition():
-    cfg = example.parse_config(["--n-objects", "3", "--chain-subgoals", "0"])
-    assert example.chain_subgoals(cfg) == 5  # 2 N - 1 attempts
-    assert example.chain_subgoals(example.parse_config(["--chain-subgoals", "2"])) == 2
+    cfg = parse_config(["--n-objects", "3", "--chain-subgoals", "0"])
+    assert chain_subgoals(cfg) == 5  # 2 N - 1 attempts
+    assert chain_subgoals(parse_config(["--chain-subgoals", "2"])) == 2
 
 
 @pytest.mark.parametrize("workspace, box", [("reachable", (0.50, 0.70)), ("inset", (0.40, 0.60))])
 def test_workspace_reaches_every_env(workspace, box):
     """Both non-default workspaces inset the rims; only reachable widens the gripper's box."""
-    cfg = example.parse_config(["--workspace", workspace, "--policy", "flat"])
-    env = example.make_flat_env(cfg, 2, 10)
+    cfg = parse_config(["--workspace", workspace, "--policy", "flat"])
+    env = make_flat_env(cfg, 2, 10)
     sim = env.base_env.sim
     np.testing.assert_allclose(sim.rim_range, (0.20, 0.30))
     np.testing.assert_allclose(sim.hand_high[:2] - sim.hand_low[:2], box)
     env.close()
-    default = example.make_flat_env(example.parse_config([]), 2, 10)
+    default = make_flat_env(parse_config([]), 2, 10)
     np.testing.assert_allclose(default.base_env.sim.rim_range, (0.25, 0.35))
     default.close()
 
@@ -123,13 +147,13 @@ def _final_state(logdir: Path):
     return state["agent"]["loss"], state["run"]
 
 
-@pytest.mark.parametrize("policy", ["attention", "flat"])
+@pytest.mark.parametrize("policy", ["attention", pytest.param("flat", marks=pytest.mark.slow)])
 def test_resume_continues_exactly(policy, tmp_path):
     args = [*SMALL, "--policy", policy, "--checkpoint-every", "40", "--warmup-steps", "20"]
     straight, split = tmp_path / "straight", tmp_path / "split"
-    example.main([*args, "--steps", "80", "--logdir", str(straight)])
-    example.main([*args, "--steps", "40", "--logdir", str(split)])  # "killed" after 40
-    example.main([*args, "--steps", "80", "--logdir", str(split), "--resume"])
+    run_example([*args, "--steps", "80", "--logdir", str(straight)])
+    run_example([*args, "--steps", "40", "--logdir", str(split)])  # "killed" after 40
+    run_example([*args, "--steps", "80", "--logdir", str(split), "--resume"])
     (loss_a, run_a), (loss_b, run_b) = _final_state(straight), _final_state(split)
     for key in loss_a:
         assert torch.equal(loss_a[key], loss_b[key]), key  # same batches, goals and actions
@@ -144,10 +168,10 @@ def test_resume_continues_exactly(policy, tmp_path):
 
 
 def test_slot_permanence_reaches_the_slot_envs():
-    cfg = example.parse_config(["--representation", "slots", "--encoder", "e.pt", "--alpha", "0.3",
+    cfg = parse_config(["--representation", "slots", "--encoder", "e.pt", "--alpha", "0.3",
                                 "--slot-permanence", "5"])  # fmt: skip
-    assert example.permanence(cfg) == {"slot_permanence": 5, "permanence_alpha": 0.3}
-    assert example.permanence(example.parse_config([])) == {}
+    assert permanence(cfg) == {"slot_permanence": 5, "permanence_alpha": 0.3}
+    assert permanence(parse_config([])) == {}
 
 
 def test_bad_input_is_refused_before_anything_is_written(tmp_path):
@@ -174,24 +198,24 @@ def test_bad_input_is_refused_before_anything_is_written(tmp_path):
         ["--aggregation", "concat", "--n-objects", "2", "--eval-n-objects", "3"],
     ):
         with pytest.raises(SystemExit):
-            example.parse_config(argv)
-    with pytest.raises(ValueError, match="does not exist"):
-        example.main(
-            ["--representation", "slots", "--encoder", str(tmp_path / "missing.pt"), "--logdir",
-             str(tmp_path / "never")]
-        )  # fmt: skip
+            parse_config(argv)
+    err = run_example(
+        ["--representation", "slots", "--encoder", str(tmp_path / "missing.pt"), "--logdir",
+         str(tmp_path / "never")], fails=True,
+    )  # fmt: skip
+    assert "ValueError" in err and "does not exist" in err
     assert not (tmp_path / "never").exists()
     logdir = tmp_path / "run"
-    example.main([*SMALL, "--steps", "40", "--logdir", str(logdir)])
+    run_example([*SMALL, "--steps", "40", "--logdir", str(logdir)])
     before = (logdir / "progress.csv").read_text()
-    with pytest.raises(SystemExit, match="holds a run of another config.*policy"):
-        example.main(
-            [*SMALL, "--policy", "flat", "--steps", "80", "--logdir", str(logdir), "--resume"]
-        )
-    with pytest.raises(SystemExit, match="already holds a run"):
-        example.main([*SMALL, "--steps", "40", "--logdir", str(logdir)])
-    with pytest.raises(SystemExit, match="no checkpoint"):
-        example.main([*SMALL, "--steps", "40", "--logdir", str(tmp_path / "new"), "--resume"])
+    other = [*SMALL, "--policy", "flat", "--steps", "80", "--logdir", logdir, "--resume"]
+    assert re.search("holds a run of another config.*policy", run_example(other, fails=True))
+    assert "already holds a run" in run_example(
+        [*SMALL, "--steps", "40", "--logdir", logdir], fails=True
+    )
+    assert "no checkpoint" in run_example(
+        [*SMALL, "--steps", "40", "--logdir", tmp_path / "new", "--resume"], fails=True
+    )
     assert (logdir / "progress.csv").read_text() == before
     assert json.loads((logdir / "config.json").read_text())["policy"] == "attention"
 
@@ -199,7 +223,7 @@ def test_bad_input_is_refused_before_anything_is_written(tmp_path):
 @pytest.mark.slow  # spawning two worker processes takes ~1 min on the shared 2 cores
 def test_several_workers(tmp_path):
     logdir = tmp_path / "workers"
-    summary = example.main([*SMALL, "--steps", "80", "--num-workers", "2", "--logdir", str(logdir)])
+    summary = run_example([*SMALL, "--steps", "80", "--num-workers", "2", "--logdir", str(logdir)])
     assert summary["env_steps"] == 80 and summary["episodes"] == 8
     assert [r["env_steps"] for r in ProgressLog.read(logdir / "progress.csv")] == [40, 80]
 
@@ -216,12 +240,12 @@ def test_smoke_run_with_a_slot_encoder(tmp_path):
     visual = [*SMALL, "--representation", "slots", "--encoder", str(encoder), "--steps", "40",
               "--solved-threshold", "0.2", "--logdir", str(logdir)]  # fmt: skip
     # an untrained encoder's masks are spread like the background: no object slot to make goals of
-    with pytest.raises(ValueError, match="finds no present slot.*--slot-presence area"):
-        example.main(visual)
+    err = run_example(visual, fails=True)
+    assert re.search("finds no present slot.*--slot-presence area", err)
     assert not logdir.exists()
-    summary = example.main([*visual, "--slot-presence", "area"])
+    summary = run_example([*visual, "--slot-presence", "area"])
     assert summary["env_steps"] == 40
-    held = example.main([*visual[:-1], str(tmp_path / "held"), "--slot-presence", "area",
+    held = run_example([*visual[:-1], str(tmp_path / "held"), "--slot-presence", "area",
                          "--slot-permanence", "3"])  # fmt: skip
     assert held["env_steps"] == 40
     assert [r["env_steps"] for r in ProgressLog.read(logdir / "progress.csv")] == [40]
@@ -237,7 +261,7 @@ def test_compiled_loss_trains_like_eager(tmp_path):
     states = []
     for flag in ("--no-compile", "--compile"):
         logdir = tmp_path / flag
-        example.main(
+        run_example(
             [*SMALL, "--policy", "attention", "--steps", "80", flag, "--logdir", str(logdir)]
         )
         states.append(_final_state(logdir)[0])
@@ -260,8 +284,8 @@ def test_compiled_loss_trains_like_eager(tmp_path):
     ],
 )
 def test_evaluation_protocols_reach_the_composer(flags, stops, protocol):
-    cfg = example.parse_config([*SMALL, "--policy", "attention", *flags])
-    evaluator = example.Evaluator(cfg, example.Agent(cfg, example.pretrain_data(cfg)))
+    cfg = parse_config([*SMALL, "--policy", "attention", *flags])
+    evaluator = SMORLEvaluator(cfg, SMORLAgent(cfg, pretrain_data(cfg)))
     assert evaluator.composer.stop_when_solved is stops
     assert evaluator.composer.protocol == protocol
     # the authors' protocol adds the hand's start pose (the ground-truth arm slot) as a sub-goal
@@ -287,7 +311,7 @@ def _trace_state(distance, position, arm=(1.1, 0.75)):
 
 def test_eval_trace_tells_knocked_off_pucks_from_drift():
     """Puck 1 sat at 4.9 cm and drifted to 5.1 cm (2 mm); puck 2 was pushed 4 cm away."""
-    env = example.make_flat_env(example.parse_config([]), 3, 10)
+    env = make_flat_env(parse_config([]), 3, 10)
     sim = env.base_env.sim
     before = _trace_state([0.2, 0.049, 0.01], [[1.2, 0.6], [1.3, 0.8], [1.4, 0.9]])
     prev = _trace_state([0.1, 0.051, 0.04], [[1.25, 0.6], [1.3, 0.802], [1.43, 0.9]])
@@ -312,20 +336,20 @@ def test_eval_trace_tells_knocked_off_pucks_from_drift():
 def test_precision_follows_the_host(monkeypatch, native, choice, dtype):
     """``--precision auto`` (the default) autocasts to bf16 only where torch reports native bf16."""
     monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: native)
-    cfg = example.parse_config([*SMALL, "--pretrain-steps", "20", "--precision", choice])
-    assert example.parse_config([]).precision == "auto"
-    assert example.Agent(cfg, example.pretrain_data(cfg)).autocast_dtype is dtype
+    cfg = parse_config([*SMALL, "--pretrain-steps", "20", "--precision", choice])
+    assert parse_config([]).precision == "auto"
+    assert SMORLAgent(cfg, pretrain_data(cfg)).autocast_dtype is dtype
 
 
 def test_explicit_bf16_on_an_emulating_host_warns(monkeypatch):
     monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: False)
     monkeypatch.setattr(precision, "_WARNED", set())  # the warning is given once per process
-    cfg = example.parse_config([*SMALL, "--pretrain-steps", "20", "--precision", "bf16"])
+    cfg = parse_config([*SMALL, "--pretrain-steps", "20", "--precision", "bf16"])
     with pytest.warns(RuntimeWarning, match="emulated"):
-        agent = example.Agent(cfg, example.pretrain_data(cfg))
+        agent = SMORLAgent(cfg, pretrain_data(cfg))
     assert agent.autocast_dtype is torch.bfloat16
     with pytest.raises(SystemExit):
-        example.parse_config(["--precision", "fp16"])
+        parse_config(["--precision", "fp16"])
 
 
 def test_bf16_loss_is_fp32_and_close_to_fp32():
@@ -333,13 +357,13 @@ def test_bf16_loss_is_fp32_and_close_to_fp32():
     fp32 and near the fp32 loss of the same parameters, batch and actor noise."""
     out = {}
     for choice in ("fp32", "bf16"):
-        cfg = example.parse_config(
+        cfg = parse_config(
             [*SMALL, "--policy", "attention", "--n-objects", "2", "--precision", choice]
         )
         torch.manual_seed(0)  # the same networks
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # bf16 may be emulated here
-            agent = example.Agent(cfg, example.pretrain_data(cfg))
+            agent = SMORLAgent(cfg, pretrain_data(cfg))
         batch = _relabelled_batch(cfg, agent)
         torch.manual_seed(1)  # the same actor noise
         loss, terms = agent.loss_terms(batch)
@@ -358,16 +382,15 @@ def test_non_finite_loss_stops_the_run_naming_the_last_good_checkpoint(tmp_path)
     first update, with the env step and the checkpoint to resume from; nothing is overwritten."""
     logdir = tmp_path / "run"
     args = [*SMALL, "--checkpoint-every", "40", "--logdir", str(logdir)]
-    example.main([*args, "--steps", "40"])  # the checkpoint at 40, before any update
+    run_example([*args, "--steps", "40"])  # the checkpoint at 40, before any update
     state_path = logdir / "checkpoint" / "state.pt"
     state = torch.load(state_path, weights_only=False)
     critic = [k for k in state["agent"]["loss"] if k.startswith("qvalue_network_params")]
     state["agent"]["loss"][critic[0]].fill_(float("nan"))
     torch.save(state, state_path)
     saved, progress = state_path.read_bytes(), (logdir / "progress.csv").read_text()
-    with pytest.raises(example.NonFiniteLossError) as err:
-        example.main([*args, "--steps", "80", "--resume"])
-    message = str(err.value)
+    message = run_example([*args, "--steps", "80", "--resume"], fails=True)
+    assert "NonFiniteLossError" in message
     assert "non-finite SAC loss in update 1 of" in message and "loss_q=nan" in message
     assert "after env step 50" in message and "(env step 40)" in message
     assert str(logdir / "checkpoint") in message and "--resume" in message
@@ -376,12 +399,10 @@ def test_non_finite_loss_stops_the_run_naming_the_last_good_checkpoint(tmp_path)
 
 
 def _relabelled_batch(cfg, agent):
-    env = example.train_env_factory(cfg, agent)()
+    env = train_env_factory(cfg, agent)()
     env.set_seed(0)
     with torch.no_grad():
-        agent.rb.extend(
-            env.rollout(3 * example.episode_steps(cfg), agent.actor, break_when_any_done=False)
-        )
+        agent.rb.extend(env.rollout(3 * episode_steps(cfg), agent.actor, break_when_any_done=False))
     env.close()
     agent.rb._rng.manual_seed(0)
     return agent.rb.sample()
@@ -389,44 +410,98 @@ def _relabelled_batch(cfg, agent):
 
 def test_init_from_starts_with_another_runs_networks(tmp_path):
     """``--init-from``: a 2-object run starts from a 1-object run's networks (a curriculum), with
-    its own buffer; other network shapes or a folder without a checkpoint are refused before
-    anything is written."""
+    its own buffer."""
     source = tmp_path / "one"
-    example.main([*SMALL, "--policy", "attention", "--steps", "80", "--logdir", str(source)])
+    run_example([*SMALL, "--policy", "attention", "--steps", "80", "--logdir", str(source)])
     trained = torch.load(source / "checkpoint" / "state.pt", weights_only=False)["agent"]["loss"]
-    cfg = example.parse_config([*SMALL, "--policy", "attention", "--n-objects", "2"])
-    agent = example.Agent(cfg, example.pretrain_data(cfg))
-    assert example.init_networks(agent, source) == 80
+    cfg = parse_config([*SMALL, "--policy", "attention", "--n-objects", "2"])
+    agent = SMORLAgent(cfg, pretrain_data(cfg))
+    assert init_networks(agent, source) == 80
     for key, value in agent.loss.state_dict().items():
         torch.testing.assert_close(value, trained[key], rtol=0, atol=0, msg=key)
     assert len(agent.rb) == 0
     target = tmp_path / "two"
     argv = [*SMALL, "--policy", "attention", "--n-objects", "2", "--steps", "40"]
-    summary = example.main([*argv, "--init-from", str(source), "--logdir", str(target)])
+    summary = run_example([*argv, "--init-from", str(source), "--logdir", str(target)])
     assert summary["init_from_env_steps"] == 80 and summary["env_steps"] == 40
     assert json.loads((target / "config.json").read_text())["init_from"] == str(source)
+
+
+@pytest.mark.slow  # three more subprocess runs
+def test_init_from_refuses_other_networks_before_writing(tmp_path):
+    """Other network shapes or a folder without a checkpoint: refused before anything is written."""
+    source = tmp_path / "one"
+    run_example([*SMALL, "--policy", "attention", "--steps", "40", "--logdir", str(source)])
+    argv = [*SMALL, "--policy", "attention", "--n-objects", "2", "--steps", "40"]
     for bad, match in (
         (["--num-cells", "16"], "networks do not fit"),
         (["--init-from", str(tmp_path / "missing")], "no checkpoint"),
     ):
         never = tmp_path / "never"
-        with pytest.raises(ValueError, match=match):
-            example.main([*argv, "--init-from", str(source), *bad, "--logdir", str(never)])
+        err = run_example([*argv, "--init-from", source, *bad, "--logdir", never], fails=True)
+        assert "ValueError" in err and match in err
         assert not never.exists()
 
 
 def test_authors_preset_reaches_the_envs_goals_and_evaluation():
-    cfg = example.parse_config(["--preset", "authors", "--pretrain-steps", "20", "--no-compile"])
+    cfg = parse_config(["--preset", "authors", "--pretrain-steps", "20", "--no-compile"])
     assert (cfg.eval_protocol, cfg.n_substeps, cfg.goal_density) == ("authors", 50, "uniform")
-    agent = example.Agent(cfg, example.pretrain_data(cfg))
+    agent = SMORLAgent(cfg, pretrain_data(cfg))
     assert isinstance(agent.density, UniformGoalBox)
     torch.testing.assert_close(agent.density.low, torch.tensor([1.175, 0.55]))
     torch.testing.assert_close(agent.density.high, torch.tensor([1.425, 0.95]))
-    env = example.train_env_factory(cfg, agent)()
+    env = train_env_factory(cfg, agent)()
     assert env.base_env.sim.n_substeps == 50 and env.transform[-1].min_separation == 0.125
     np.testing.assert_allclose(env.base_env.object_range, (0.125, 0.20))
     env.close()
     for bad in (["--goal-density", "uniform", "--representation", "slots", "--encoder", "e.pt"],
                 ["--goal-separation", "-0.1"], ["--n-substeps", "0"], ["--preset", "nope"]):  # fmt: skip
         with pytest.raises(SystemExit):
-            example.parse_config(bad)
+            parse_config(bad)
+
+
+def test_every_preset_is_a_committed_run_with_its_options():
+    """A preset (examples/presets/smorl/NAME.json) is named as its results folder and sets the
+    options that run's config.json recorded; 'authors' is the one preset of no run yet."""
+    results = _ROOT / "benchmarks" / "results" / "smorl"
+    assert "authors" in PRESETS and len(PRESETS) >= 10
+    for name, preset in PRESETS.items():
+        cfg = parse_config(["--preset", name])
+        assert preset["description"]
+        if name == "authors":
+            continue
+        (run,) = sorted((results / name).glob("seed*"))[:1]
+        saved = json.loads((run / "config.json").read_text())
+        for key, value in preset["config"].items():
+            assert str(getattr(cfg, key)) == str(value)
+            if key in saved:
+                assert saved[key] == str(value), (name, key)
+
+
+def test_every_config_field_has_a_docstring():
+    import inspect
+
+    from torchrl_oc.smorl import SMORLConfig
+
+    lines = inspect.getsource(SMORLConfig).splitlines()
+    fields = [i for i, line in enumerate(lines) if re.match(r"    \w+: .+ = ", line)]
+    assert len(fields) == len(dataclasses.fields(SMORLConfig))
+    assert all(lines[i + 1].strip().startswith('"""') for i in fields)
+
+
+# the budget of a preset smoke run: a few hundred env steps, tiny batches, no compile
+PRESET_SMOKE = [
+    "--steps", "200", "--warmup-steps", "100", "--pretrain-steps", "100", "--eval-every", "200",
+    "--eval-episodes", "1", "--batch-size", "16", "--checkpoint-every", "0", "--no-compile",
+    "--no-progress",
+]  # fmt: skip
+
+
+@pytest.mark.slow  # every preset for a few hundred env steps: ~1 min each, the visual ones more
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_every_preset_runs(name, tmp_path):
+    logdir = tmp_path / name
+    summary = run_example(["--preset", name, *PRESET_SMOKE, "--logdir", logdir])
+    assert summary["env_steps"] >= 200 and summary["updates"] > 0
+    command = (logdir / "command.txt").read_text()
+    assert f"--preset {name}" in command

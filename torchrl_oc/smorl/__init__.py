@@ -1,7 +1,22 @@
-"""torchrl_oc.smorl: goal sampling, matching reward, relabelling and sub-goal composition (SMORL)."""
+"""torchrl_oc.smorl: goal sampling, matching reward, relabelling and sub-goal composition (SMORL).
 
+Also the pieces of a SMORL run that ``examples/smorl.py`` composes: its config
+(:class:`SMORLConfig`), learner (:class:`SMORLAgent`), envs and collector
+(:mod:`torchrl_oc.smorl.builders`) and evaluation (:class:`SMORLEvaluator`).
+"""
+
+from torchrl_oc.smorl.agent import NonFiniteLossError, SMORLAgent, init_networks
+from torchrl_oc.smorl.builders import (
+    make_collector,
+    make_flat_env,
+    pretrain_data,
+    smorl_env_kwargs,
+    train_env_factory,
+)
 from torchrl_oc.smorl.composer import PROTOCOLS, SubgoalComposer, arm_subgoal
+from torchrl_oc.smorl.config import SMORLConfig, check_config, parse_config
 from torchrl_oc.smorl.env import SLOT_PRESENCE, make_slot_transform, make_smorl_env
+from torchrl_oc.smorl.evaluator import SMORLEvaluator
 from torchrl_oc.smorl.goal_sampler import SMORLGoalSampler, sample_slot_goals
 from torchrl_oc.smorl.goal_space import GoalSpaceDensity, UniformGoalBox
 from torchrl_oc.smorl.matching_reward import MatchingReward
@@ -16,13 +31,25 @@ __all__ = [
     "SLOT_PRESENCE",
     "GoalSpaceDensity",
     "MatchingReward",
+    "NonFiniteLossError",
+    "SMORLAgent",
+    "SMORLConfig",
+    "SMORLEvaluator",
     "SMORLGoalSampler",
     "SMORLRelabeler",
     "SMORLReplayBuffer",
     "SubgoalComposer",
     "UniformGoalBox",
     "arm_subgoal",
+    "check_config",
+    "init_networks",
+    "make_collector",
+    "make_flat_env",
     "make_slot_transform",
     "make_smorl_env",
+    "parse_config",
+    "pretrain_data",
     "sample_slot_goals",
+    "smorl_env_kwargs",
+    "train_env_factory",
 ]
