@@ -61,6 +61,7 @@ from torchrl_oc.cai import (
     CAIScorer,
     CAITrainer,
     CausalActionExploration,
+    NonFiniteError,
     load_or_make_held_out,
 )
 from torchrl_oc.data import GoalReachedReward, HERReplayBuffer
@@ -244,6 +245,13 @@ def check_goal_env(env) -> None:
         )
 
 
+def _check_finite(value: torch.Tensor, what: str, where: str) -> None:
+    if not bool(torch.isfinite(value).all()):
+        raise NonFiniteError(
+            f"the {what} is not finite ({float(value.detach().float().max())}) at {where}"
+        )
+
+
 class Agent:
     """Everything that learns, built from the config: networks, losses, buffer, CAI parts."""
 
@@ -392,12 +400,13 @@ class Agent:
         if self.normalize_from_replay and n and float(self.obs_norm.count) == 0:
             for _ in range(self.normalizer_warmup_batches):
                 self._normalize_from(self.rb.sample())
-        for _ in range(n):
+        for i in range(n):
             sample = self.rb.sample()
             if self.normalize_from_replay:
                 self._normalize_from(sample)
-            out = self._step(sample)
+            out = self._step(sample, f"update {i + 1} of {n}")
             if isinstance(self.rb.sampler, PrioritizedSampler):
+                _check_finite(out["td_error"], "TD priority", f"update {i + 1} of {n}")
                 self.rb.update_priority(sample["index"], out["td_error"].sqrt())
             if self.target_every_update:
                 self.target_updater.step()
@@ -413,10 +422,15 @@ class Agent:
         self.obs_norm.update(sample["observation"])
         self.goal_norm.update(sample["desired_goal"])  # the relabelled goal
 
-    def _step(self, sample) -> dict:
-        """One actor and critic update: summed losses and one Adam, or critic then actor."""
+    def _step(self, sample, where: str) -> dict:
+        """One actor and critic update: summed losses and one Adam, or critic then actor.
+
+        Each loss is checked before its step (:class:`NonFiniteError`, the weights unchanged).
+        """
         if len(self.optimizers) == 1:
             out = self.loss(sample)
+            _check_finite(out["loss_value"], "DDPG critic loss", where)
+            _check_finite(out["loss_actor"], "DDPG actor loss", where)
             self.optimizers[0].zero_grad(set_to_none=True)
             (out["loss_actor"] + out["loss_value"]).backward()
             self.optimizers[0].step()
@@ -424,10 +438,12 @@ class Agent:
         critic_opt, actor_opt = self.optimizers
         self.loss.sync_target_buffers()
         loss_value, out = self.loss.loss_value(sample)
+        _check_finite(loss_value, "DDPG critic loss", where)
         critic_opt.zero_grad(set_to_none=True)
         loss_value.backward()
         critic_opt.step()
         loss_actor, _ = self.loss.loss_actor(sample)  # with the updated critic
+        _check_finite(loss_actor, "DDPG actor loss", where)
         actor_opt.zero_grad(set_to_none=True)
         loss_actor.backward()
         actor_opt.step()
@@ -514,6 +530,21 @@ def make_diagnostics(cfg: Config, agent: Agent, env) -> CAICallDiagnostics | Non
     )
 
 
+def stop_message(cfg: Config, run: dict, err: Exception, last_checkpoint: int | None) -> str:
+    """What a run stopped by a non-finite loss, priority or score tells its user."""
+    where = (
+        f"{cfg.logdir}: training stopped at episode {run['episodes']} (after "
+        f"{run['updates']} DDPG updates): {err}."
+    )
+    if last_checkpoint is None:
+        return f"{where} There is no checkpoint yet: start again with other settings."
+    return (
+        f"{where} The last good checkpoint is {cfg.logdir / 'checkpoint'} (episode "
+        f"{last_checkpoint}): continue from it with --resume (it repeats the same steps, so "
+        "change what diverged first: a resumed run keeps its options, a new --logdir does not)."
+    )
+
+
 def main(argv: list[str] | None = None) -> dict:
     cfg = parse_config(argv)
     torch.set_num_threads(cfg.threads)
@@ -540,52 +571,65 @@ def main(argv: list[str] | None = None) -> dict:
         total=cfg.episodes, initial=run["episodes"], disable=not cfg.progress, desc=cfg.variant
     )
     stats: dict = {}
-    for batch in collector:
-        n_episodes = int(batch["next", "done"].sum())
-        train_calls = agent.cai.train_calls if agent.cai is not None else 0
-        agent.store(batch)
-        if diagnostics is not None and agent.cai.train_calls > train_calls:
-            calls.append(diagnostics(agent.cai))  # held-out checks of the new model
-            run["cai_calls"] = calls.rows
-        run["episodes"] += n_episodes
-        run["env_steps"] += batch.numel()
-        if run["episodes"] > cfg.warmup_episodes:  # updates start after the warm-up
-            beta = None
-            if cfg.variant == "per":  # 0.4 -> 1 over the run
-                beta = 0.4 + 0.6 * min(1.0, run["episodes"] / cfg.episodes)
-            stats = agent.update(cfg.updates_per_episode * n_episodes, beta)
-            run["updates"] += cfg.updates_per_episode * n_episodes
-            if cfg.num_workers > 1:
-                collector.update_policy_weights_()
-        bar.update(n_episodes)
-        if run["episodes"] % cfg.eval_every < n_episodes or run["episodes"] >= cfg.episodes:
-            eval_env.set_seed(cfg.seed + 10**6 + run["episodes"])  # the same after a resume
-            ev = evaluate_goal_policy(
-                eval_env,
-                agent.actor,
-                cfg.eval_episodes,
-                max_steps=cfg.max_episode_steps,
-                scorer=agent.eval_scorer
-                if agent.cai is not None and agent.cai.model_trained
-                else None,
-            )
-            run["wall_time_s"] = time.perf_counter() - start
-            log.append({**run, **ev})
-            run["rows"] = log.rows
-            plot_runs([cfg.logdir], cfg.logdir / "progress.png", title=f"{cfg.env}: {cfg.variant}")
-            bar.set_postfix(
-                success=f"{ev['success_rate']:.2f}", **{k: f"{v:.3f}" for k, v in stats.items()}
-            )
-        if cfg.checkpoint_every and (
-            run["episodes"] % cfg.checkpoint_every < n_episodes or run["episodes"] >= cfg.episodes
-        ):
-            run["wall_time_s"] = time.perf_counter() - start
-            save_checkpoint(
-                checkpoint, {"replay_buffer": agent.rb}, {"agent": agent.state_dict(), "run": run}
-            )
-            collector.set_seed(cfg.seed + 1000 * run["episodes"])  # as a resumed run does
-        if run["episodes"] >= cfg.episodes:
-            break
+    last_checkpoint = run["episodes"] if state is not None else None
+    try:
+        for batch in collector:
+            n_episodes = int(batch["next", "done"].sum())
+            train_calls = agent.cai.train_calls if agent.cai is not None else 0
+            agent.store(batch)
+            if diagnostics is not None and agent.cai.train_calls > train_calls:
+                calls.append(diagnostics(agent.cai))  # held-out checks of the new model
+                run["cai_calls"] = calls.rows
+            run["episodes"] += n_episodes
+            run["env_steps"] += batch.numel()
+            if run["episodes"] > cfg.warmup_episodes:  # updates start after the warm-up
+                beta = None
+                if cfg.variant == "per":  # 0.4 -> 1 over the run
+                    beta = 0.4 + 0.6 * min(1.0, run["episodes"] / cfg.episodes)
+                stats = agent.update(cfg.updates_per_episode * n_episodes, beta)
+                run["updates"] += cfg.updates_per_episode * n_episodes
+                if cfg.num_workers > 1:
+                    collector.update_policy_weights_()
+            bar.update(n_episodes)
+            if run["episodes"] % cfg.eval_every < n_episodes or run["episodes"] >= cfg.episodes:
+                eval_env.set_seed(cfg.seed + 10**6 + run["episodes"])  # the same after a resume
+                ev = evaluate_goal_policy(
+                    eval_env,
+                    agent.actor,
+                    cfg.eval_episodes,
+                    max_steps=cfg.max_episode_steps,
+                    scorer=agent.eval_scorer
+                    if agent.cai is not None and agent.cai.model_trained
+                    else None,
+                )
+                run["wall_time_s"] = time.perf_counter() - start
+                log.append({**run, **ev})
+                run["rows"] = log.rows
+                plot_runs(
+                    [cfg.logdir], cfg.logdir / "progress.png", title=f"{cfg.env}: {cfg.variant}"
+                )
+                bar.set_postfix(
+                    success=f"{ev['success_rate']:.2f}", **{k: f"{v:.3f}" for k, v in stats.items()}
+                )
+            if cfg.checkpoint_every and (
+                run["episodes"] % cfg.checkpoint_every < n_episodes
+                or run["episodes"] >= cfg.episodes
+            ):
+                run["wall_time_s"] = time.perf_counter() - start
+                save_checkpoint(
+                    checkpoint,
+                    {"replay_buffer": agent.rb},
+                    {"agent": agent.state_dict(), "run": run},
+                )
+                collector.set_seed(cfg.seed + 1000 * run["episodes"])  # as a resumed run does
+                last_checkpoint = run["episodes"]
+            if run["episodes"] >= cfg.episodes:
+                break
+    except NonFiniteError as err:  # stop before a NaN reaches the weights or a sampler
+        bar.close()
+        collector.shutdown()
+        eval_env.close()
+        raise SystemExit(stop_message(cfg, run, err, last_checkpoint)) from err
     bar.close()
     collector.shutdown()
     eval_env.close()

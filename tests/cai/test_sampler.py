@@ -33,7 +33,7 @@ def _episodes(lengths, first_id=0, seed=0):
         {
             "episode": episode,
             "step": step,
-            "score": torch.rand(n, generator=g) * 2 - 0.2,  # a few negative scores, as CAI gives
+            "score": torch.rand(n, generator=g) * 2,  # CAI scores are divergences (>= 0)
             "observation": torch.randn(n, 2, generator=g),
             "achieved_goal": ag,
             "desired_goal": torch.zeros(n, 3),
@@ -173,7 +173,7 @@ def test_incremental_update_matches_rebuild():
     slot_scores = data["score"].clone()
     for _ in range(20):  # rescore random slots, with repeated indices among them
         index = torch.randint(len(data), (25,), generator=g)
-        new = torch.randn(25, generator=g)
+        new = torch.randn(25, generator=g).abs()
         rb.update_priority(index, new)
         for i, v in zip(index.tolist(), new.tolist()):  # last value wins
             slot_scores[i] = v
@@ -307,6 +307,14 @@ def test_errors():
     with pytest.raises(ValueError, match="NaN or inf"):
         rb.update_priority(index, bad)
     assert torch.equal(rb.sampler.scores, scores_before)  # nothing half-written
+    probs_before = rb.sampler.episode_priorities(rb.storage)
+    bad[5] = -0.5
+    with pytest.raises(ValueError, match=r"negative values \(down to -0.5\).*clamp_min"):
+        rb.update_priority(index, bad)
+    with pytest.raises(ValueError, match="NaN or inf"):
+        rb.update_priority(index[:1], float("inf"))
+    assert torch.equal(rb.sampler.scores, scores_before)
+    assert torch.equal(rb.sampler.episode_priorities(rb.storage), probs_before)
     with pytest.raises(IndexError, match=r"out of range \[0, 50\)"):
         rb.update_priority(torch.tensor([3, 50]), torch.ones(2))
     with pytest.raises(ValueError, match="integer storage indices"):

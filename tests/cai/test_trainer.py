@@ -196,3 +196,62 @@ def test_bad_arguments(action_spec):
         CAITrainer(loss, model, rb)
     with pytest.raises(ValueError, match="batch_size must be a positive int"):
         CAITrainer(loss, CAIScorer(model, action_spec), rb, batch_size=0)
+
+
+def _state(cai):
+    return (
+        {k: v.clone() for k, v in cai.loss_module.state_dict().items()},
+        cai.optimizer.state_dict()["state"],
+        cai.generator.get_state(),
+        (cai.train_calls, cai.model_steps, len(cai.history)),
+    )
+
+
+def _same(a, b):
+    weights_a, opt_a, rng_a, counts_a = a
+    weights_b, opt_b, rng_b, counts_b = b
+    assert all(torch.equal(weights_a[k], weights_b[k]) for k in weights_a)
+    assert opt_a.keys() == opt_b.keys()
+    for key in opt_a:
+        assert all(torch.equal(opt_a[key][n], opt_b[key][n]) for n in opt_a[key])
+    assert torch.equal(rng_a, rng_b) and counts_a == counts_b
+
+
+def test_train_refuses_nan_data_and_restores_a_diverged_call(episodes, action_spec):
+    schedule = CAISchedule(warmup_episodes=100, train_every=1, episode_len=STEPS)
+    cai = _trainer(action_spec, schedule=schedule)
+    for ep in episodes[:2]:
+        cai.extend(ep)
+    cai.train(5)
+    before = _state(cai)
+    bad = episodes[2].clone()
+    bad["observation"][7, 3] = float("nan")
+    cai.replay_buffer.extend(bad)  # past the trainer (CAIScorer refuses NaN observations)
+    with pytest.raises(
+        ValueError, match=r"'observation' holds NaN or inf values .*indices \[107\]"
+    ):
+        cai.train(5)
+    _same(before, _state(cai))
+
+    clean = _trainer(action_spec, schedule=schedule, lr=1e30)  # diverges at its second step
+    for ep in episodes[:2]:
+        clean.extend(ep)
+    before, mode = _state(clean), clean.loss_module.training
+    with pytest.raises(ValueError, match="loss became .* at step 2 of 5.* restored"):
+        clean.train(5)
+    _same(before, _state(clean))
+    assert clean.loss_module.training == mode
+
+
+def test_non_finite_scores_are_refused_before_storing(episodes, action_spec):
+    schedule = CAISchedule(warmup_episodes=1, train_every=1, episode_len=STEPS)
+    cai = _trainer(action_spec, schedule=schedule, sampler=CAIPrioritizedSampler(10 * STEPS))
+    cai.update_priorities = True
+    cai.extend(episodes[0])  # trains once
+    with torch.no_grad():
+        next(cai.scorer.parameters()).fill_(float("nan"))  # a diverged model
+    stored, scores = len(cai.replay_buffer), cai.replay_buffer.sampler.scores
+    with pytest.raises(ValueError, match="non-finite CAI scores.*Nothing was stored"):
+        cai.extend(episodes[1])
+    assert len(cai.replay_buffer) == stored
+    assert torch.equal(cai.replay_buffer.sampler.scores, scores)

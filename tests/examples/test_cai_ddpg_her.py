@@ -329,3 +329,33 @@ def test_release_preset_runs_and_resumes_exactly(tmp_path):
         assert torch.equal(loss_a[key], loss_b[key]), key
     assert run_a["rows"][-1]["success_rate"] == run_b["rows"][-1]["success_rate"]
     assert json.loads((straight / "config.json").read_text())["optimizers"] == "separate"
+
+
+def test_a_non_finite_ddpg_loss_stops_the_run_at_its_last_checkpoint(tmp_path):
+    """With lr 1e30 the first Adam step overflows the critic: the next loss is not finite."""
+    logdir = tmp_path / "diverges"
+    args = [*SMALL, "--variant", "per", "--checkpoint-every", "4", "--eval-every", "4"]
+    with pytest.raises(SystemExit, match=r"episode 5 .*not finite.*update 2 of 2.*episode 4\)"):
+        example.main([*args, "--episodes", "8", "--lr", "1e30", "--logdir", str(logdir)])
+    state = torch.load(logdir / "checkpoint" / "state.pt", weights_only=False)
+    assert state["run"]["episodes"] == 4  # the last good checkpoint is left as it was
+
+
+def test_non_finite_losses_change_no_weights_or_priorities(tmp_path):
+    for mode in ("fused", "separate"):
+        _, agent, episode = _agent(tmp_path, "--variant", "per", "--optimizers", mode)
+        agent.store(episode.unsqueeze(0))
+        with torch.no_grad():  # a diverged critic
+            params = agent.loss.value_network_params.flatten_keys()
+            params[next(k for k in params.keys() if k.endswith("weight"))].fill_(float("inf"))
+        weights = [p.detach().clone() for p in agent.loss.parameters()]
+        priorities = [agent.rb.sampler._sum_tree[i] for i in range(50)]
+        with pytest.raises(example.NonFiniteError, match="critic loss is not finite"):
+            agent.update(2)
+        assert all(_same(a, b.detach()) for a, b in zip(weights, agent.loss.parameters()))
+        assert all(not o.state for o in agent.optimizers)  # no Adam step was taken
+        assert [agent.rb.sampler._sum_tree[i] for i in range(50)] == priorities
+
+
+def _same(a, b):
+    return torch.equal(a, b) or bool(((a == b) | (a.isnan() & b.isnan())).all())

@@ -13,7 +13,7 @@ from torchrl_oc.cai.kl import (
 from torchrl_oc.cai.sampler import CAIPrioritizedSampler
 from torchrl_oc.cai.schedule import CAISchedule
 from torchrl_oc.cai.scorer import CAIScorer
-from torchrl_oc.cai.trainer import CAITrainer
+from torchrl_oc.cai.trainer import CAITrainer, NonFiniteError
 from torchrl_oc.cai.training import fit_transition_model
 
 __all__ = [
@@ -25,6 +25,7 @@ __all__ = [
     "CAIScorer",
     "CAITrainer",
     "CausalActionExploration",
+    "NonFiniteError",
     "fit_transition_model",
     "gaussian_entropy",
     "kl_to_mixture",

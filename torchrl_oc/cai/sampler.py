@@ -325,8 +325,11 @@ class CAIPrioritizedSampler(Sampler):
 
         Args:
             index (int or torch.Tensor): storage indices, any shape.
-            priority (float or torch.Tensor): one finite score per index (any shape with as many
-                elements), or a single value for all.
+            priority (float or torch.Tensor): one finite, non-negative score per index (any
+                shape with as many elements), or a single value for all.
+
+        Raises:
+            ValueError: a score is NaN, infinite or negative (nothing is updated then).
 
         Keyword Args:
             storage (Storage, optional): unused (part of the torchrl ``Sampler`` API).
@@ -342,9 +345,18 @@ class CAIPrioritizedSampler(Sampler):
             )
         priority = priority.reshape(-1).to(device="cpu", dtype=torch.float32)
         if not torch.isfinite(priority).all():
+            bad = index[~torch.isfinite(priority)][:5].tolist()
             raise ValueError(
-                "priority contains NaN or inf values; CAI scores must be finite (CAIScorer "
-                "rejects non-finite observations)."
+                f"priority contains NaN or inf values (at storage indices {bad}...); CAI scores "
+                "must be finite: check the model and the observations (CAIScorer rejects "
+                "non-finite observations). Nothing was updated."
+            )
+        if (priority < 0).any():
+            low = float(priority.min())
+            raise ValueError(
+                f"priority contains negative values (down to {low:g}); CAI scores are "
+                "divergences (>= 0): clamp rounding errors with scores.clamp_min(0) before "
+                "update_priority. Nothing was updated."
             )
         self._set_scores(index, priority)
 

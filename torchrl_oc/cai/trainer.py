@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import copy
 import time
 from typing import Any
 
@@ -26,7 +27,11 @@ from tqdm.auto import tqdm
 from torchrl_oc.cai.schedule import CAISchedule
 from torchrl_oc.cai.scorer import CAIScorer
 
-__all__ = ["CAITrainer"]
+__all__ = ["CAITrainer", "NonFiniteError"]
+
+
+class NonFiniteError(ValueError):
+    """Training produced a NaN or infinite loss, score or priority (the state was not changed)."""
 
 
 class CAITrainer(TrainerHookBase):
@@ -162,7 +167,16 @@ class CAITrainer(TrainerHookBase):
     def _score(self, observation: torch.Tensor) -> torch.Tensor:
         if not self.model_trained:
             return torch.zeros(*observation.shape[:-1], 1)
-        return self.scorer.score(observation)[self.scorer.out_key]
+        scores = self.scorer.score(observation)[self.scorer.out_key]
+        if not torch.isfinite(scores).all():
+            raise NonFiniteError(
+                f"CAITrainer: the model gave non-finite CAI scores for "
+                f"{int((~torch.isfinite(scores)).sum())} of {scores.numel()} states (after "
+                f"{self.train_calls} training calls, {self.model_steps} steps); the model has "
+                "diverged: resume from an earlier checkpoint, with fp32 or a lower lr. Nothing "
+                "was stored or rescored."
+            )
+        return scores
 
     def score(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Write ``C(s_t)`` and ``C(s_{t+1})`` into ``tensordict`` (any batch shape)."""
@@ -193,10 +207,12 @@ class CAITrainer(TrainerHookBase):
         next_scores[:-1] = scores[1:]
         if (~same).any():
             next_scores[~same] = self._score(next_obs[~same])
+        # every score is computed (and checked finite) before anything is written
         view.set_(self.score_key, scores.to(view.get(self.score_key).dtype))
         view.set_(self.next_score_key, next_scores.to(view.get(self.next_score_key).dtype))
         if self.update_priorities:
-            self.replay_buffer.update_priority(torch.arange(n), scores.reshape(-1))
+            # scores are divergences (>= 0); the clamp removes rounding below 0
+            self.replay_buffer.update_priority(torch.arange(n), scores.reshape(-1).clamp_min(0))
         return {
             "rescored": n,
             "scored_states": n + int((~same).sum()),
@@ -219,7 +235,8 @@ class CAITrainer(TrainerHookBase):
         with torch.no_grad():
             index = self.replay_buffer.extend(tensordict)
         if self.update_priorities:
-            self.replay_buffer.update_priority(index, tensordict.get(self.score_key).reshape(-1))
+            scores = tensordict.get(self.score_key).reshape(-1).clamp_min(0)
+            self.replay_buffer.update_priority(index, scores)
         self._recent.append((index.reshape(-1).clone(), ended))
         window = self.schedule.train_every
         while len(self._recent) > 1 and sum(e for _, e in list(self._recent)[1:]) >= window:
@@ -260,10 +277,24 @@ class CAITrainer(TrainerHookBase):
         Returns:
             dict: ``steps``, ``nll_first`` / ``nll_last`` (mean loss of the first / last 10 % of
             the steps) and ``train_s``.
+
+        Raises:
+            NonFiniteError: (a ``ValueError``) the stored data holds NaN / inf (nothing is
+                trained), or the loss becomes non-finite (the model, optimiser and RNG are
+                restored to before the call).
         """
         start = time.perf_counter()
         storage = self.replay_buffer.storage
         data = storage[: len(storage)].select(*self.loss_module.in_keys)
+        for key, value in data.items(True, True):
+            if value.is_floating_point() and not torch.isfinite(value).all():
+                bad = (~torch.isfinite(value)).reshape(len(data), -1).any(-1).nonzero()
+                raise NonFiniteError(
+                    f"CAITrainer.train: the stored {key!r} holds NaN or inf values (at storage "
+                    f"indices {bad[:5, 0].tolist()}...); the model was not trained. Check the "
+                    "env's observations (MuJoCo swallows NaN actions) before storing them."
+                )
+        saved = self._snapshot()
         autocast = (
             torch.autocast("cpu", dtype=self.autocast_dtype)
             if self.autocast_dtype is not None
@@ -275,6 +306,14 @@ class CAITrainer(TrainerHookBase):
             batch = data[self._draw(self.batch_size, p_recent)]
             with autocast:
                 loss = self.loss_module(batch)["loss_transition"]
+            if not torch.isfinite(loss):
+                self._restore(saved)
+                raise NonFiniteError(
+                    f"CAITrainer.train: the model loss became {float(loss.detach())} at step {step + 1} "
+                    f"of {steps} (training call {self.train_calls + 1}); the model, optimiser "
+                    "and RNG are restored to before this call. Resume from the last checkpoint "
+                    "with fp32 (no autocast) or a lower learning rate."
+                )
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
             self.optimizer.step()
@@ -289,6 +328,20 @@ class CAITrainer(TrainerHookBase):
             "nll_last": float(losses[-tenth:].mean()) if steps else float("nan"),
             "train_s": time.perf_counter() - start,
         }
+
+    def _snapshot(self) -> dict[str, Any]:
+        return {
+            "loss_module": copy.deepcopy(self.loss_module.state_dict()),
+            "optimizer": copy.deepcopy(self.optimizer.state_dict()),
+            "generator": self.generator.get_state(),
+            "training": self.loss_module.training,
+        }
+
+    def _restore(self, saved: dict[str, Any]) -> None:
+        self.loss_module.load_state_dict(saved["loss_module"])
+        self.optimizer.load_state_dict(saved["optimizer"])
+        self.generator.set_state(saved["generator"])
+        self.loss_module.train(saved["training"])
 
     # -- checkpointing and hooks -----------------------------------------------------------
 
