@@ -9,6 +9,9 @@ The runs collected before live on in ``benchmarks/results/smorl/``: pass it as a
 (``python benchmarks/smorl_results.py benchmarks/results/smorl ~/torchrl_oc_runs/new``) to keep
 them in ``summary.json`` on a machine that no longer has their run directories.
 
+Absolute paths in the copied ``command.txt`` / ``config.json`` (``--logdir``, ``--init-from``)
+are written as ``$RUNS/<root's name>/...`` (:func:`relative_paths`): no machine paths are committed.
+
 For every run directory found (``<root>/<name>/seed<k>/`` with a ``progress.csv``) this copies
 ``progress.csv``, ``progress.png``, ``config.json``, ``command.txt`` (and ``summary.json`` of a
 finished run, ``ood.json`` (and ``ood_full_attempts.json``) of ``benchmarks/smorl_eval_ood.py``, ``eval_trace.json`` (and
@@ -29,7 +32,8 @@ started from another run's networks (``--init-from``), ``_bf16`` for ``--bf16``,
 was evaluated on another number of objects), draws one overlay PNG per number of training
 objects with the
 passive-policy lines (:func:`torchrl_oc.smorl.plot.plot_distance_runs`) and writes
-``benchmarks/results/smorl/summary.json``: per run the env steps reached (a run short of its
+``benchmarks/results/smorl/summary.json`` (with the host that collected them): per run the env
+steps reached (a run short of its
 ``--steps`` is marked partial), the updates, the last and best average final distance, the
 passive distance, their ratio (the target: <= 0.5 for GT SMORL on 3 objects), the last success
 rate, env steps/s and updates/s.
@@ -39,14 +43,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import shutil
 import sys
 from pathlib import Path
 
 from torchrl_oc.smorl.plot import plot_distance_runs
 from torchrl_oc.utils import ProgressLog
+from torchrl_oc.utils.host import host_info
 
-OUT = Path(__file__).resolve().parent / "results" / "smorl"
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "benchmarks" / "results" / "smorl"
 FILES = (
     "progress.csv",
     "progress.png",
@@ -135,6 +142,36 @@ def run_name(config: dict) -> str:
     return name
 
 
+def relative_paths(text: str, roots: list[Path]) -> str:
+    """``text`` with each absolute path outside the repository written as ``$RUNS/...``.
+
+    A path under one of ``roots`` becomes ``$RUNS/<root's name>/...``; another one under a
+    folder named ``*runs`` (``~/torchrl_oc_runs/...``) ``$RUNS/...`` after it; one inside the
+    repository is made relative to it; any other keeps its last three parts.
+
+    Examples:
+        >>> relative_paths("--logdir /root/torchrl_oc_runs/smorl_v9/gt/seed0 --x 1", [])
+        '--logdir $RUNS/smorl_v9/gt/seed0 --x 1'
+        >>> relative_paths('"logdir": "/data/new/gt/seed1"', [Path("/data/new")])
+        '"logdir": "$RUNS/new/gt/seed1"'
+    """
+
+    def fix(match: re.Match) -> str:
+        path = Path(match.group(0))
+        for root in roots:
+            root = root.resolve()
+            if path.is_relative_to(root):
+                return "$RUNS/" + str(path.relative_to(root.parent))
+        if path.is_relative_to(ROOT):
+            return str(path.relative_to(ROOT))
+        parts = path.parts
+        marks = [i for i, part in enumerate(parts) if part.endswith("runs")]
+        rest = parts[marks[-1] + 1 :] if marks else parts[-3:]
+        return "$RUNS/" + "/".join(rest)
+
+    return re.sub(r"(?<![\w$.~])/[^\s\"',]+", fix, text)
+
+
 def read_config(run_dir: Path) -> dict:
     """A run's ``config.json``, with the precision its ``summary.json`` says it ran in."""
     config = json.loads((run_dir / "config.json").read_text())
@@ -211,7 +248,7 @@ def main() -> None:
     runs = sorted(p.parent for root in args.roots for p in root.glob("*/seed*/progress.csv"))
     if not runs:
         sys.exit(f"No runs (<name>/seed<k>/progress.csv) under {args.roots}.")
-    names = [(run_name(json.loads((r / "config.json").read_text())), r.name) for r in runs]
+    names = [(run_name(read_config(r)), r.name) for r in runs]
     # a run found both where it ran and as its copy in the output: collect it from where it ran
     copies = {(args.output / n / seed).resolve() for n, seed in names}
     sources = {n for n, r in zip(names, runs) if r.resolve() not in copies}
@@ -231,6 +268,10 @@ def main() -> None:
         for name in FILES:  # nothing to copy for a run already collected (a root may be OUT)
             if (run / name).exists() and run.resolve() != dest.resolve():
                 shutil.copy2(run / name, dest / name)
+        for name in ("command.txt", "config.json"):  # no machine paths in committed files
+            if (dest / name).exists():
+                text = (dest / name).read_text()
+                (dest / name).write_text(relative_paths(text, args.roots))
         summaries.append(summarize(dest))
         n = config.get("eval_n_objects", "0")
         n = config["n_objects"] if n in ("0", 0) else n
@@ -239,6 +280,7 @@ def main() -> None:
         plot_distance_runs(dirs, args.output / f"{key}_distance.png", title=f"{key}: evaluation")
     result = {
         "command": "python benchmarks/smorl_results.py " + " ".join(sys.argv[1:]),
+        "host": host_info(),
         "runs": summaries,
     }
     (args.output / "summary.json").write_text(json.dumps(result, indent=1) + "\n")

@@ -6,24 +6,32 @@ import json
 from collections.abc import Sequence
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+from torchrl_oc.utils.progress import ProgressLog
 
-from torchrl_oc.utils.progress import ProgressLog  # noqa: E402
-
-__all__ = ["plot_distance_runs"]
+__all__ = ["plot_distance_runs", "run_label"]
 
 
-def _label(run_dir: Path) -> str:
+def run_label(run_dir: Path) -> str:
+    """``"<preset> seed<k>"`` for a ``<preset>/seed<k>/`` run (the results layout), else the
+    folder's name with the config's seed.
+
+    Examples:
+        >>> run_label(Path("benchmarks/results/smorl/gt_attention_2obj_70k/seed0"))
+        'gt_attention_2obj_70k seed0'
+    """
+    run_dir = Path(run_dir)
+    if run_dir.name.startswith("seed"):
+        return f"{run_dir.parent.name} {run_dir.name}"
     config = run_dir / "config.json"
-    if config.exists():
-        cfg = json.loads(config.read_text())
-        return (
-            f"{cfg.get('representation', '?')} {cfg.get('policy', '?')} seed{cfg.get('seed', '?')}"
-        )
-    return run_dir.name
+    seed = json.loads(config.read_text()).get("seed", "?") if config.exists() else "?"
+    return f"{run_dir.name} seed{seed}"
+
+
+def _group(run_dir: Path) -> str:
+    return run_dir.parent.name if run_dir.name.startswith("seed") else run_label(run_dir)
 
 
 def plot_distance_runs(
@@ -37,7 +45,11 @@ def plot_distance_runs(
     """Plot ``metric`` of each run (solid) and its ``passive_distance`` (dashed) in one PNG.
 
     The passive policy moves nothing, so its final distance is the distance at reset; the dashed
-    line is measured on the same evaluation episodes as the solid curve, point by point.
+    line is measured on the same evaluation episodes as the solid curve, point by point. Runs
+    are labelled by preset and seed (:func:`run_label`); the seeds of one preset
+    (``<preset>/seed<k>/``, two or more) are drawn as their IQM with a 95 % stratified-bootstrap
+    band (:func:`torchrl_oc.metrics.seeds.interval_estimates`) over the evaluations all of them
+    reached.
 
     Args:
         run_dirs (sequence of Path): run directories with a ``progress.csv``.
@@ -61,8 +73,7 @@ def plot_distance_runs(
         >>> plot_distance_runs([root / "run"], root / "curve.png"), (root / "curve.png").exists()
         (1, True)
     """
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    drawn = 0
+    groups: dict[str, list[tuple[Path, list[dict]]]] = {}
     for run_dir in map(Path, run_dirs):
         progress = run_dir / "progress.csv"
         if not progress.exists():
@@ -72,19 +83,38 @@ def plot_distance_runs(
             continue
         if metric not in rows[0] or x not in rows[0]:
             raise KeyError(f"{progress} has no column {metric!r} or {x!r}: {list(rows[0])}.")
-        xs = [r[x] for r in rows]
-        line = ax.plot(xs, [r[metric] for r in rows], marker=".", label=_label(run_dir))[0]
-        if "passive_distance" in rows[0]:
-            passive = [r["passive_distance"] for r in rows]
+        groups.setdefault(_group(run_dir), []).append((run_dir, rows))
+    fig = Figure(figsize=(7, 4.5))
+    ax = fig.subplots()
+    drawn = 0
+    for name, runs in groups.items():
+        if len(runs) == 1:
+            run_dir, rows = runs[0]
+            xs = [r[x] for r in rows]
+            line = ax.plot(xs, [r[metric] for r in rows], marker=".", label=run_label(run_dir))[0]
+            passive = [r.get("passive_distance") for r in rows]
+        else:  # several seeds of one preset: IQM and its interval over the common evaluations
+            from torchrl_oc.metrics.seeds import interval_estimates
+
+            n = min(len(rows) for _, rows in runs)
+            xs = [r[x] for r in runs[0][1][:n]]
+            values = np.array([[r[metric] for r in rows[:n]] for _, rows in runs])
+            point, interval = interval_estimates({name: values})
+            label = f"{name} (IQM of {len(runs)} seeds, 95 % CI)"
+            line = ax.plot(xs, point[name], marker=".", label=label)[0]
+            ax.fill_between(xs, *interval[name], color=line.get_color(), alpha=0.2)
+            passive = [
+                None if None in col else float(np.mean(col))
+                for col in zip(*[[r.get("passive_distance") for r in rows[:n]] for _, rows in runs])
+            ]
+        if None not in passive:
             ax.plot(xs, passive, color=line.get_color(), linestyle="--", alpha=0.7, linewidth=1)
-        drawn += 1
+        drawn += len(runs)
     ax.plot([], [], "k--", linewidth=1, label="passive policy (moves nothing)")
     ax.set(xlabel=x, ylabel=f"{metric} (m)", title=title or "")
     ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7)  # beside the curves
     Path(output).parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(output, dpi=110)
-    plt.close(fig)
+    fig.savefig(output, dpi=110, bbox_inches="tight")
     return drawn
