@@ -46,3 +46,30 @@ def test_labels_and_seed_bands(tmp_path, monkeypatch):
     assert (tmp_path / "curve.png").stat().st_size > 0
     with pytest.raises(FileNotFoundError):
         plot_distance_runs([tmp_path / "nothing"], tmp_path / "x.png")
+
+
+def test_seeds_benchmark_aggregates_each_group(tmp_path):
+    """benchmarks/smorl_seeds.py: per-seed final ratio, IQM and its interval per run group."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "smorl_seeds.py"
+    spec = importlib.util.spec_from_file_location("smorl_seeds", path)
+    seeds = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(seeds)
+    for k, final in enumerate([0.10, 0.125, 0.15, 0.2]):
+        _run(tmp_path / "gt_attention_3obj" / f"seed{k}", [0.2, final], k)
+    _run(tmp_path / "gt_flat_3obj" / "seed0", [0.25, 0.25], 0)
+    groups = [tmp_path / "gt_attention_3obj", tmp_path / "gt_flat_3obj"]
+    stats = seeds.collect(groups)
+    attention, flat = stats["gt_attention_3obj"], stats["gt_flat_3obj"]
+    assert attention["per_seed"] == pytest.approx([0.4, 0.5, 0.6, 0.8])
+    assert attention["n_seeds"] == 4 and attention["seeds"] == [f"seed{k}" for k in range(4)]
+    assert attention["iqm"] == pytest.approx(0.55)  # the middle two of four
+    low, high = attention["iqm_ci"]
+    assert 0.4 <= low <= attention["iqm"] <= high <= 0.8
+    assert flat["per_seed"] == [1.0] and flat["iqm_ci"] == [1.0, 1.0]
+    seeds.plot(groups, stats, tmp_path / "seeds.png")
+    assert (tmp_path / "seeds.png").stat().st_size > 0
+    with pytest.raises(SystemExit, match="no seed"):
+        seeds.collect([tmp_path / "empty"])
