@@ -72,12 +72,11 @@ class SMORLConfig:
     slot_presence: Literal["objects", "area"] = "objects"
     """which learned slots are present (goals, sub-goals, attention): objects (the largest mask
     somewhere, not spread like the background) or area (every slot covering 0.2 % of the image,
-    the background's and empty slots included; the visual runs before 2026-12-20)"""
+    the background's and empty slots included)"""
     slot_permanence: int = 0
     """learned slots: hold a slot that vanished (a puck under the gripper) for up to this many
     steps (torchrl_oc.transforms.SlotPermanence, matched by what within --alpha); 0: off. Seen
-    from the top the gripper hides the puck it pushes, and eq. 7 then gives r_no_goal on nearly
-    every pushing step (benchmarks/results/slot_matching.json)"""
+    from the top the gripper hides the puck it pushes (benchmarks/results/slot_matching.json)"""
     policy: Literal["attention", "flat"] = "attention"
     """attention (SMORL) or flat (SAC + HER on the state vector)"""
     n_objects: int = 3
@@ -119,7 +118,7 @@ class SMORLConfig:
     """env steps before the first update"""
     warmup_policy: Literal["random", "policy"] = "random"
     """who acts in the warm-up: random (uniform actions) or policy (the untrained policy, as the
-    SMORL release; here it moves a puck in fewer episodes, benchmarks/smorl_exploration.py)"""
+    SMORL release; benchmarks/smorl_exploration.py compares them)"""
     pretrain_steps: int = 2000
     """random-action env steps whose slots fit the goal density and the input normalisation"""
     utd: float = 0.5
@@ -131,21 +130,16 @@ class SMORLConfig:
     lr: float = 1e-3
     """actor, critic and entropy learning rate"""
     init_scale: float = 1.0
-    """the policy's initial TanhNormal scale (the SMORL release: 0.2; here an untrained policy at
-    0.2 drives the arm to the table's edge and moves a puck in few episodes,
-    benchmarks/smorl_exploration.py)"""
+    """the policy's initial TanhNormal scale (the SMORL release: 0.2;
+    benchmarks/smorl_exploration.py measures how often an untrained policy moves a puck)"""
     hand_start: Literal["fixed", "random"] = "fixed"
     """where the gripper starts a training episode: fixed (the env's start pose) or random
-    (uniform in the gripper's box, meant to teach the policy to act from where an earlier
-    sub-goal left the arm; on 1 object at 40k env steps its later composition attempts still
-    failed, benchmarks/results/smorl/README.md); evaluation starts fixed"""
+    (uniform in the gripper's box, to teach the policy to act from where an earlier sub-goal
+    left the arm); evaluation starts fixed"""
     chain_subgoals: int = 1
     """training episodes (sub-goals) per physical reset (MultiObjectRearrange's chain_episodes):
     above 1 a new sub-goal goes on from where the last one left the arm and the pucks, as the
-    later attempts of evaluation by composition do; 0: 2N - 1, one composition's worth. On 2
-    objects at 70k env steps it did worse than fixed resets (final distance 1.05 of passive
-    against 0.78; 89 % of evaluation attempts stalled against 67 %,
-    benchmarks/results/smorl/README.md)"""
+    later attempts of evaluation by composition do; 0: 2N - 1, one composition's worth"""
     workspace: Literal["table", "reachable", "inset", "authors"] = "table"
     """table: the env's default geometry (the pucks' rims at the table edges, the gripper's box
     5 cm inside them, so a puck at a rim cannot be pushed back); reachable: rims 5 cm inside
@@ -157,8 +151,8 @@ class SMORLConfig:
     beyond it, the gripper's box over them)"""
     rim_clamp: bool = True
     """set a puck the gripper squeezes into a rim back against it (MultiObjectRearrange's
-    rim_clamp; without it such pucks went through the rims, most often with --workspace
-    reachable or inset; --no-rim-clamp gives the runs before 2026-12-21)"""
+    rim_clamp; without it such pucks can go through the rims, benchmarks/results/
+    multi_object_rearrange_rims.json)"""
     n_substeps: int = 20
     """MuJoCo substeps of 2 ms per env step (MultiObjectRearrange's n_substeps): 20 is Fetch's
     0.04 s, 50 the SMORL release's 0.1 s (with --action-scale 0.1 the hand then moves at most
@@ -225,9 +219,8 @@ class SMORLConfig:
     precision: Literal["auto", "bf16", "fp32"] = "auto"
     """the SAC loss forward's precision: auto (bf16 autocast where the CPU has native bf16,
     torchrl_oc.utils.precision, else fp32), bf16 (even where it is emulated, with a warning) or
-    fp32. On 1 object the critic of a bf16 run diverged (loss 8e24 by 20k env steps) where the
-    same fp32 run learned to push (benchmarks/results/smorl/README.md); a non-finite SAC loss
-    stops the run with an error naming the last good checkpoint"""
+    fp32 (benchmarks/results/smorl/README.md compares a bf16 and an fp32 run); a non-finite
+    SAC loss stops the run with an error naming the last good checkpoint"""
     progress: bool = True
     """show a tqdm bar"""
 
