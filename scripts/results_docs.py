@@ -1232,24 +1232,41 @@ def _seed_stats(name: str) -> dict | None:
     for path in _seed_files():
         _READ.add(path)
         group = json.loads(path.read_text()).get("groups", {}).get(name)
-        if group and group.get("at"):
+        if group and group.get("at"):  # benchmarks/cai_rl_seeds.py: per budget
             budget = max(group["at"], key=float)
             seeds = [
                 s["seed"] for s in group.get("seeds", []) if s["success"].get(budget) is not None
             ]
-            return {**group["at"][budget], "budget": budget, "seeds": seeds}
+            stats = {**group["at"][budget], "budget": budget, "seeds": seeds}
+        elif group and "iqm" in group:  # benchmarks/smorl_seeds.py: the final evaluation
+            steps = group.get("final_env_steps") or [float("nan")]
+            seeds = [int(str(s).removeprefix("seed")) for s in group.get("seeds", [])]
+            stats = {**group, "budget": min(steps), "seeds": seeds}
+        else:
+            continue
+        return stats if stats["n_seeds"] > 1 else None  # one seed: the run's own figures
     return None
 
 
-def seeds() -> list[str]:
-    """Every ``seeds.json``: each run group's IQM and 95 % interval over seeds, per budget."""
+def seeds_of(topic: str):
+    """A section with the ``seeds.json`` files under ``benchmarks/results/<topic>/``."""
+
+    def section() -> list[str]:
+        return seeds([p for p in _seed_files() if p.is_relative_to(RESULTS / topic)])
+
+    return section
+
+
+def seeds(files: list[Path]) -> list[str]:
+    """Each ``seeds.json``: every run group's IQM and 95 % interval over seeds (per budget)."""
     lines = []
-    for path in _seed_files():
+    for path in files:
         _READ.add(path)
         data = json.loads(path.read_text())
         groups = data.get("groups", {})
         budgets = sorted({b for g in groups.values() for b in g.get("at", {})}, key=float)
         if not budgets:
+            lines += _final_seeds(path, data)
             continue
         lines += [
             f"**Over seeds** (`{path.relative_to(RESULTS)}`: {data.get('statistic', 'IQM')}; "
@@ -1272,6 +1289,31 @@ def seeds() -> list[str]:
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         lines.append("")
     return lines
+
+
+def _final_seeds(path: Path, data: dict) -> list[str]:
+    """A ``seeds.json`` of final values (``benchmarks/smorl_seeds.py``): a row per run group."""
+    rows = []
+    for name, g in data.get("groups", {}).items():
+        if "iqm" not in g:
+            continue
+        steps = ", ".join(f"{s:,}" for s in g.get("final_env_steps", []))
+        rows.append(
+            f"| {name} | {', '.join(map(str, g.get('seeds', [])))} | {steps} | "
+            f"{g['iqm']:.2f} [{g['iqm_ci'][0]:.2f}, {g['iqm_ci'][1]:.2f}] | "
+            f"{', '.join(f'{v:.2f}' for v in g['per_seed'])} |"
+        )
+    if not rows:
+        return []
+    return [
+        f"**Over seeds** (`{path.relative_to(RESULTS)}`: {data.get('metric', 'final value')}; "
+        f"{data.get('statistics', 'IQM')}), {_run(data)}:",
+        "",
+        "| run group | seeds | env steps | IQM [95 % interval] | per seed |",
+        "|---|---|---|---|---|",
+        *rows,
+        "",
+    ]
 
 
 def other_results() -> list[str]:
@@ -1587,7 +1629,7 @@ TOPICS = (
     (
         "CAI in RL",
         (
-            seeds,
+            seeds_of("cai_rl"),
             cai_rl,
             figures("cai_rl/*.png", "cai_rl/*/seeds.png", "cai_rl/*/*/seeds.png"),
             cai_rl_eval,
@@ -1610,6 +1652,7 @@ TOPICS = (
     (
         "SMORL",
         (
+            seeds_of("smorl"),
             smorl,
             figures("smorl/*.png"),
             slot_matching,
