@@ -8,7 +8,9 @@ data, loss, schedule and evaluation; only the features differ) on features known
 the objects:
 
 - ``onehot``: each patch's share of every segmentation id (background, pucks 1-4, robot;
-  6 ids) times a fixed random ``[6, F]`` matrix with unit rows, plus Gaussian noise
+  6 ids) times a fixed random ``[6, F]`` matrix with unit rows, plus ``--position`` times a
+  sinusoidal code of the patch's row and column (a ViT's features carry their position, and
+  DINOSAUR adds none: without it a slot cannot know where its object is), plus Gaussian noise
   (``--noise`` per dimension, drawn once per frame);
 - ``encoder``: the frozen CNN encoder of a slot model trained on the easy scene
   (``--checkpoint``, default the committed ``benchmarks/results/slots/slots.pt``), its feature
@@ -33,6 +35,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -67,12 +70,35 @@ def patch_shares(seg: torch.Tensor, patch_size: int) -> torch.Tensor:
     return shares.flatten(2).transpose(1, 2).reshape(*lead, -1, NUM_IDS)
 
 
-def onehot_features(seg, patch_size: int, dim: int, noise: float, seed: int) -> torch.Tensor:
-    """Patch shares of the ids through a fixed random ``[NUM_IDS, dim]`` matrix, plus noise."""
+def position_code(grid: int, bands: int = 4) -> torch.Tensor:
+    """``[grid * grid, 4 * bands]``: sin / cos of each patch's row and column at ``bands``
+    octaves (what a ViT's position embedding gives its features), unit rows."""
+    pos = (torch.arange(grid) + 0.5) / grid
+    freq = math.pi * 2.0 ** torch.arange(bands)
+    one = torch.cat([torch.sin(pos[:, None] * freq), torch.cos(pos[:, None] * freq)], -1)
+    code = torch.cat([one[:, None].expand(-1, grid, -1), one[None].expand(grid, -1, -1)], -1)
+    code = code.reshape(grid * grid, -1)
+    return code / code.norm(dim=-1, keepdim=True)
+
+
+def onehot_features(
+    seg, patch_size: int, dim: int, noise: float, seed: int, position: float = 0.5
+) -> torch.Tensor:
+    """Patch shares of the ids through a fixed random ``[NUM_IDS, dim]`` matrix with unit rows,
+    plus ``position`` times :func:`position_code` through another one, plus Gaussian noise.
+
+    Without the position term the features say *what* each patch is but not *where*: a slot
+    that gathers one puck's patches then does not know where its puck is, and the decoder
+    cannot place its mask (DINOSAUR adds no position encoding: it relies on the ViT's).
+    """
     gen = torch.Generator().manual_seed(seed)
     proj = torch.randn(NUM_IDS, dim, generator=gen)
     proj = proj / proj.norm(dim=1, keepdim=True)
     feats = patch_shares(seg, patch_size) @ proj
+    if position:
+        code = position_code(seg.shape[-1] // patch_size)
+        proj_pos = torch.randn(code.shape[-1], dim, generator=gen) / code.shape[-1] ** 0.5
+        feats = feats + position * code @ proj_pos
     return feats + noise * torch.randn(feats.shape, generator=gen)
 
 
@@ -106,14 +132,19 @@ def ceiling(seg: torch.Tensor, patch_size: int) -> dict:
 
 def get_frames(args):
     if args.frames is not None:
-        return load_slot_frames(args.frames / "train.pt")[0], load_slot_frames(
-            args.frames / "eval.pt"
-        )[0]
+        train, info = load_slot_frames(args.frames / "train.pt")
+        return train, load_slot_frames(args.frames / "eval.pt")[0], info.get("env_kwargs")
     kw = {"camera_zoom": 1.25, "scene": args.scene}
+    if args.features == "encoder":  # the scenes the slot model was trained on
+        meta = load_slot_model(args.checkpoint)[1]
+        kw = {"camera_zoom": meta.get("camera_zoom", 1.0), "scene": meta.get("scene", "plain")}
+        if meta.get("robot_rgba") is not None:
+            kw["robot_rgba"] = tuple(meta["robot_rgba"])
     common = dict(steps=20, env_kwargs=kw)
     return (
         collect_slot_frames((2, 3, 4), episodes=10, seed=0, **common),
         collect_slot_frames((2, 3, 4), episodes=2, seed=2, **common),
+        kw,
     )
 
 
@@ -122,9 +153,14 @@ def main(argv=None) -> dict:
     p.add_argument("--features", choices=("onehot", "encoder"), default="onehot")
     p.add_argument("--frames", type=Path, default=None, help="folder with train.pt / eval.pt")
     p.add_argument("--scene", choices=("plain", "textured"), default="textured",
-                   help="collected frames without --frames")  # fmt: skip
+                   help="onehot: the scene of the frames collected without --frames (encoder: "
+                   "the checkpoint's own scene)")  # fmt: skip
     p.add_argument("--checkpoint", type=Path, default=RESULTS / "slots" / "slots.pt")
     p.add_argument("--noise", type=float, default=0.05)
+    p.add_argument("--position", type=float, default=0.5, help="weight of the position code")
+    p.add_argument("--decoder-hidden", type=int, default=128)
+    p.add_argument("--decoder-layers", type=int, default=3)
+    p.add_argument("--patch-size", type=int, default=4, help="4: the committed DINOSAUR's")
     p.add_argument("--dim", type=int, default=64, help="onehot feature size")
     p.add_argument("--steps", type=int, default=2000)
     p.add_argument("--lr", type=float, default=4e-4)
@@ -135,19 +171,23 @@ def main(argv=None) -> dict:
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    suffix = "" if args.features == "onehot" else "_encoder"
+    suffix = ("" if args.features == "onehot" else "_encoder") + (
+        "" if args.patch_size == 4 else f"_p{args.patch_size}"
+    )
     out_path = args.out or RESULTS / f"object_discovery_dinosaur_check{suffix}.json"
-    train, held_out = get_frames(args)
+    train, held_out, frames_env = get_frames(args)
     if args.features == "onehot":
-        make = lambda f: onehot_features(f["segmentation"], 4, args.dim, args.noise, args.seed)  # noqa: E731
+        make = lambda f: onehot_features(  # noqa: E731
+            f["segmentation"], args.patch_size, args.dim, args.noise, args.seed, args.position
+        )
     else:
-        make = lambda f: encoder_features(args.checkpoint, f["pixels"], 4)  # noqa: E731
+        make = lambda f: encoder_features(args.checkpoint, f["pixels"], args.patch_size)  # noqa: E731
     f_train, f_eval = make(train), make(held_out)
     # the committed DINOSAUR recipe (benchmarks/results/slots/dinosaur/command.txt), F = features
     cfg = SlotTrainConfig(
         model="dinosaur", slot_init="gaussian", num_slots=args.num_slots, slot_dim=64,
-        patch_size=4, vit_dim=f_train.shape[-1], vit_depth=1, vit_heads=1, decoder_hidden=128,
-        decoder_layers=3, batch_size=16, lr=args.lr, warmup_steps=200, total_steps=args.steps,
+        patch_size=args.patch_size, vit_dim=f_train.shape[-1], vit_depth=1, vit_heads=1, decoder_hidden=args.decoder_hidden,
+        decoder_layers=args.decoder_layers, batch_size=16, lr=args.lr, warmup_steps=200, total_steps=args.steps,
         fg_fraction=args.fg_fraction, seed=args.seed, precision="fp32",
     )  # fmt: skip
     torch.manual_seed(cfg.seed)
@@ -192,11 +232,12 @@ def main(argv=None) -> dict:
         "features": args.features,
         "feature_dim": int(f_train.shape[-1]),
         "noise": args.noise if args.features == "onehot" else None,
+        "position": args.position if args.features == "onehot" else None,
         "checkpoint": args.checkpoint.name if args.features == "encoder" else None,
         "frames": {
             "train": int(train.numel()),
             "held_out": int(held_out.numel()),
-            "scene": args.scene if args.frames is None else "from --frames",
+            "env": frames_env,
         },  # fmt: skip
         "config": dataclasses.asdict(cfg),
         "steps": cfg.total_steps,
