@@ -106,14 +106,15 @@ def parse_config(argv: list[str] | None = None) -> SMORLConfig:
 def non_finite_message(err: Exception, run: dict, cfg: SMORLConfig, checkpoint: Path) -> str:
     """What a run that met a non-finite SAC loss says: the env step, the last good checkpoint."""
     where = f"{err}, after env step {run['env_steps']} ({run['updates']} updates done)"
-    saved = run.get("checkpoint_env_steps")
-    if saved is None:
+    if not (checkpoint / "state.pt").exists():
         return (
             f"{where}; no checkpoint was written yet: start again in a new --logdir, e.g. with "
             "--precision fp32 or a smaller --lr"
         )
+    saved = run.get("checkpoint_env_steps")  # absent in a run resumed from an older checkpoint
+    at = "" if saved is None else f" (env step {saved})"
     return (
-        f"{where}; the last good checkpoint is {checkpoint} (env step {saved}): continue from it "
+        f"{where}; the last good checkpoint is {checkpoint}{at}: continue from it "
         f"with --resume --logdir {cfg.logdir} --precision fp32 (a resumed run repeats the same "
         "batches, so change the precision), or start a new --logdir with other settings"
     )

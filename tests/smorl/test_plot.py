@@ -62,9 +62,11 @@ def test_seeds_benchmark_aggregates_each_group(tmp_path):
     _run(tmp_path / "gt_flat_3obj" / "seed0", [0.25, 0.25], 0)
     groups = [tmp_path / "gt_attention_3obj", tmp_path / "gt_flat_3obj"]
     stats = seeds.collect(groups)
-    attention, flat = stats["gt_attention_3obj"], stats["gt_flat_3obj"]
-    assert attention["per_seed"] == pytest.approx([0.4, 0.5, 0.6, 0.8])
-    assert attention["n_seeds"] == 4 and attention["seeds"] == [f"seed{k}" for k in range(4)]
+    (key,) = stats["gt_attention_3obj"]["at"]  # no config.json steps: the last env steps
+    attention, flat = stats["gt_attention_3obj"]["at"][key], stats["gt_flat_3obj"]["at"][key]
+    assert key == "200" and attention["per_seed"] == pytest.approx([0.4, 0.5, 0.6, 0.8])
+    assert [s["seed"] for s in stats["gt_attention_3obj"]["seeds"]] == [0, 1, 2, 3]
+    assert attention["n_seeds"] == 4 and attention["n_partial"] == 0
     assert attention["iqm"] == pytest.approx(0.55)  # the middle two of four
     low, high = attention["iqm_ci"]
     assert 0.4 <= low <= attention["iqm"] <= high <= 0.8
