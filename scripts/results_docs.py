@@ -1248,16 +1248,17 @@ def _seed_stats(name: str) -> dict | None:
     return None
 
 
-def seeds_of(topic: str):
-    """A section with the ``seeds.json`` files under ``benchmarks/results/<topic>/``."""
+def seeds_of(topic: str, unit: str):
+    """A section with the ``seeds.json`` files under ``benchmarks/results/<topic>/``, whose
+    budgets count ``unit``."""
 
     def section() -> list[str]:
-        return seeds([p for p in _seed_files() if p.is_relative_to(RESULTS / topic)])
+        return seeds([p for p in _seed_files() if p.is_relative_to(RESULTS / topic)], unit)
 
     return section
 
 
-def seeds(files: list[Path]) -> list[str]:
+def seeds(files: list[Path], unit: str = "episodes") -> list[str]:
     """Each ``seeds.json``: every run group's IQM and 95 % interval over seeds (per budget)."""
     lines = []
     for path in files:
@@ -1272,7 +1273,7 @@ def seeds(files: list[Path]) -> list[str]:
             f"**Over seeds** (`{path.relative_to(RESULTS)}`: {data.get('statistic', 'IQM')}; "
             f"n: seeds, of which partial: stopped before the budget), {_run(data)}:",
             "",
-            "| run group | " + " | ".join(f"at {float(b):,.0f}" for b in budgets) + " |",
+            "| run group | " + " | ".join(f"at {float(b):,.0f} {unit}" for b in budgets) + " |",
             "|---|" + "---|" * len(budgets),
         ]
         for name, group in groups.items():
@@ -1388,7 +1389,7 @@ def _preset_command(example: str, name: str, runs: str) -> str:
     """The one command that reproduces results folder ``runs/name``: its preset, or (until the
     preset file exists) where the run's own flags are."""
     command = f"`python examples/{example}.py --preset {name} --seed K`"
-    if (PRESETS / example / f"{name}.json").exists():
+    if _tracked([PRESETS / example / f"{name}.json"]):
         return command
     seed = next(iter(sorted((RESULTS / runs / name).glob("seed*/command.txt"))), None)
     where = f"`{seed.relative_to(ROOT)}`" if seed else "the run's `command.txt`"
@@ -1629,7 +1630,7 @@ TOPICS = (
     (
         "CAI in RL",
         (
-            seeds_of("cai_rl"),
+            seeds_of("cai_rl", "episodes"),
             cai_rl,
             figures("cai_rl/*.png", "cai_rl/*/seeds.png", "cai_rl/*/*/seeds.png"),
             cai_rl_eval,
@@ -1652,7 +1653,7 @@ TOPICS = (
     (
         "SMORL",
         (
-            seeds_of("smorl"),
+            seeds_of("smorl", "env steps"),
             smorl,
             figures("smorl/*.png"),
             slot_matching,
