@@ -224,6 +224,7 @@ def main(argv: Sequence[str] | None = None):
     cpus = trial_cpus(example_args)
     ray = require_ray()
     if not ray.is_initialized() and not os.environ.get("RAY_ADDRESS"):
+        os.environ.setdefault("RAY_worker_niceness", "0")  # trials at the caller's priority
         ray.init(
             num_cpus=max(args.num_cpus or os.cpu_count() or 1, cpus),
             include_dashboard=False,

@@ -40,7 +40,9 @@ def test_bad_input_errors(fetch_env):
     kw = dict(frames_per_batch=2 * FETCH_STEPS, total_frames=2 * FETCH_STEPS)
     with pytest.raises(ValueError, match="num-workers must be an int >= 1, got 0"):
         make_collector("multi", fetch_env_fn(), linear, num_workers=0, **kw)
-    with pytest.raises(ValueError, match="unknown --collector 'mpi'"):
+    with pytest.raises(
+        ValueError, match="unknown --collector 'mpi'; choose one of auto, local, multi, ray"
+    ):
         make_collector("mpi", fetch_env_fn(), linear, **kw)
     with pytest.raises(ValueError, match="not a multiple of --num-workers 3"):
         make_collector("multi", fetch_env_fn(), linear, num_workers=3, **kw)

@@ -5,10 +5,17 @@ Ray is optional (``pip install torchrl_oc[distributed]``) and imported only for 
 """
 
 from torchrl_oc.collectors.cluster import RAY_INSTALL_HINT, cluster_cpus, init_ray, require_ray
-from torchrl_oc.collectors.factory import COLLECTOR_KINDS, check_collector, make_collector
+from torchrl_oc.collectors.factory import (
+    COLLECTOR_CHOICES,
+    COLLECTOR_KINDS,
+    check_collector,
+    make_collector,
+    resolve_collector,
+)
 from torchrl_oc.collectors.worker import WorkerCollector, policy_digest
 
 __all__ = [
+    "COLLECTOR_CHOICES",
     "COLLECTOR_KINDS",
     "RAY_INSTALL_HINT",
     "WorkerCollector",
@@ -18,4 +25,5 @@ __all__ = [
     "make_collector",
     "policy_digest",
     "require_ray",
+    "resolve_collector",
 ]

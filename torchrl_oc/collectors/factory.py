@@ -33,10 +33,36 @@ from torchrl.envs import EnvBase, SerialEnv
 
 from torchrl_oc.collectors.cluster import init_ray, require_ray
 
-__all__ = ["COLLECTOR_KINDS", "check_collector", "make_collector"]
+__all__ = [
+    "COLLECTOR_CHOICES",
+    "COLLECTOR_KINDS",
+    "check_collector",
+    "make_collector",
+    "resolve_collector",
+]
 
-#: the values of ``kind`` (and of the examples' ``--collector``)
+#: the kinds of collector
 COLLECTOR_KINDS = ("local", "multi", "ray")
+#: the values of ``kind`` and of the examples' ``--collector``: ``auto`` is ``local`` for one
+#: worker and ``multi`` for more (what ``--num-workers`` alone meant before ``--collector``)
+COLLECTOR_CHOICES = ("auto", *COLLECTOR_KINDS)
+
+
+def resolve_collector(kind: str, num_workers: int) -> str:
+    """The collector kind that ``kind`` means for ``num_workers`` workers.
+
+    Examples:
+        >>> resolve_collector("auto", 1), resolve_collector("auto", 4), resolve_collector("ray", 1)
+        ('local', 'multi', 'ray')
+    """
+    if kind not in COLLECTOR_CHOICES:
+        raise ValueError(
+            f"unknown --collector {kind!r}; choose one of {', '.join(COLLECTOR_CHOICES)}"
+        )
+    if kind == "auto":
+        return "local" if num_workers == 1 else "multi"
+    return kind
+
 
 # RayCollector's own arguments; every other keyword goes to the collector on each worker
 _RAY_TOP_LEVEL = {
@@ -70,19 +96,15 @@ def check_collector(
         >>> check_collector("thread", 2)
         Traceback (most recent call last):
         ...
-        ValueError: unknown --collector 'thread'; choose one of local, multi, ray
+        ValueError: unknown --collector 'thread'; choose one of auto, local, multi, ray
         >>> check_collector("local", 0)
         Traceback (most recent call last):
         ...
         ValueError: --num-workers must be an int >= 1, got 0.
     """
-    if kind not in COLLECTOR_KINDS:
-        raise ValueError(
-            f"unknown --collector {kind!r}; choose one of {', '.join(COLLECTOR_KINDS)}"
-        )
     if isinstance(num_workers, bool) or not isinstance(num_workers, int) or num_workers < 1:
         raise ValueError(f"--num-workers must be an int >= 1, got {num_workers!r}.")
-    if kind == "ray":
+    if resolve_collector(kind, num_workers) == "ray":
         init_ray(num_workers, address=address, connect_timeout=connect_timeout)
 
 
@@ -96,7 +118,7 @@ def _generators(policy: nn.Module) -> list[str]:
 
 
 def make_collector(
-    kind: Literal["local", "multi", "ray"],
+    kind: Literal["auto", "local", "multi", "ray"],
     env_fn: Callable[[], EnvBase] | Sequence[Callable[[], EnvBase]],
     policy: nn.Module,
     *,
@@ -110,7 +132,8 @@ def make_collector(
     """A collector of ``kind`` over ``num_workers`` envs built by ``env_fn``.
 
     Args:
-        kind (str): ``"local"``, ``"multi"`` or ``"ray"`` (see the module docstring).
+        kind (str): ``"local"``, ``"multi"`` or ``"ray"`` (see the module docstring), or
+            ``"auto"`` (:func:`resolve_collector`: local for one worker, multi for more).
         env_fn (callable or list of callables): a picklable env constructor (e.g.
             ``functools.partial(make_env, "FetchPush")``), or one per worker.
         policy (nn.Module): the learner's policy. ``multi`` and ``ray`` send it to other
@@ -147,6 +170,7 @@ def make_collector(
         >>> collector.shutdown()
     """
     check_collector(kind, num_workers, address=ray_address)
+    kind = resolve_collector(kind, num_workers)
     if isinstance(env_fn, Sequence):
         env_fns = list(env_fn)
         if len(env_fns) != num_workers:
