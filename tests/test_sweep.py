@@ -75,6 +75,14 @@ def test_two_seed_sweep_writes_both_runs(cluster, tmp_path):
         assert (run / "summary.json").exists()
         assert [r["episodes"] for r in ProgressLog.read(run / "progress.csv")] == [2, 4]
     assert sorted(r.metrics["seed"] for r in results) == [0, 1]
+    # --resume on the finished sweep restores it from <logdir>/tune and runs nothing again
+    logs = sorted((tmp_path / "tune_logs").glob("*.log"))
+    again = sweep.main(
+        ["cai_ddpg_her", "--seeds", "0-1", "--resume", "--",
+         *TINY, "--episodes", "4", "--logdir", str(tmp_path)]
+    )  # fmt: skip
+    assert len(again) == 2 and all(r.error is None for r in again)
+    assert sorted((tmp_path / "tune_logs").glob("*.log")) == logs
 
 
 @pytest.mark.slow
