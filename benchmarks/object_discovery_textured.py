@@ -141,10 +141,11 @@ def main(argv=None) -> dict:
         path = given[key]
         if path is None:
             results[key] = {k: None for k in ("fg_ari", "mbo", "video_fg_ari")}
-            results[key]["reason"] = "not trained in this session (no checkpoint given)"
+            results[key]["reason"] = "no checkpoint given (none trained on the textured scene yet)"
             continue
         if path.is_dir():
             path = checkpoint_from_run(path, path / "slots.pt")
+        path = path.resolve()
         model, meta = load_slot_model(path)
         model.eval()
         masks, _ = slot_masks(model, images, seed=0)
