@@ -33,6 +33,11 @@ https://arxiv.org/abs/2306.04829) the same way on clips of ``--clip-length`` con
 frames (temporal similarity loss plus ``--feature-weight`` times feature reconstruction);
 ``--vit-checkpoint`` can reuse the ViT of a DINOSAUR run.
 
+``--scene textured`` collects the hard scene (``MultiObjectRearrange(scene="textured")``:
+textures, clutter, random light); ``--precision auto|bf16|fp32`` picks the autocast
+(:func:`torchrl_oc.utils.precision.resolve_precision`; ``auto`` is fp32 on hosts without native
+bf16). The model code is :mod:`torchrl_oc.slot_training`.
+
 Usage::
 
     python examples/pretrain_slots.py --logdir runs/slots/pixel --robot-rgba 0.08 0.08 0.08 1
@@ -43,6 +48,7 @@ Usage::
     python examples/pretrain_slots.py --logdir runs/slots/video --model video \
         --slot-init gaussian --robot-rgba 0.08 0.08 0.08 1 \
         --vit-checkpoint runs/slots/dinosaur/vit.pt
+    python examples/pretrain_slots.py --logdir runs/slots/textured --scene textured
 """
 
 from __future__ import annotations
