@@ -114,6 +114,10 @@ class WorkerCollector(Collector):
         np.random.seed(seed % 2**32)
         return super().set_seed(seed, static_seed=static_seed)
 
+    def __repr__(self) -> str:
+        # short: Ray prefixes every log line of an actor with its repr
+        return f"{type(self).__name__}(worker={getattr(self, 'worker_idx', None)})"
+
     def exploration_seeds(self) -> Sequence[int]:
         """``torch.initial_seed()`` of this process (the seed :meth:`set_seed` gave it)."""
         return [torch.initial_seed()]
