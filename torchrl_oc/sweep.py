@@ -12,8 +12,9 @@ logdir made absolute) as a subprocess, and reports every row the run appends to 
 ``--max-failures`` times) with ``--resume``, so it continues from the run's last checkpoint;
 the run's ``progress.csv`` keeps the rows of that checkpoint only, so no row is duplicated.
 ``--resume`` on the sweep restores the Tune experiment (``<logdir>/tune``) and resumes each
-unfinished run the same way. A trial takes 1 CPU, plus ``--num-workers`` for a run with
-``--collector multi`` (a ``--collector ray`` run asks the cluster for its workers itself).
+unfinished run the same way. A trial takes 1 CPU, plus ``--num-workers`` for a run whose workers
+are local processes (``--collector multi``; a ``--collector ray`` run asks the cluster for its
+workers itself, so leave CPUs free for them with ``--max-concurrent``).
 Ray joins ``RAY_ADDRESS`` if set, else starts a local cluster (``--num-cpus``, default all).
 
 Without ``--resume`` a sweep refuses a logdir that already holds one of its runs, before
@@ -31,6 +32,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from torchrl_oc.collectors import resolve_collector
 from torchrl_oc.collectors.cluster import init_ray, require_ray
 from torchrl_oc.utils.progress import ProgressLog
 
@@ -95,14 +97,18 @@ def _without(argv: Sequence[str], flag: str) -> list[str]:
 
 
 def trial_cpus(example_args: Sequence[str]) -> int:
-    """CPUs a trial reserves: 1, plus ``--num-workers`` under ``--collector multi``.
+    """CPUs a trial reserves: 1, plus ``--num-workers`` when they are local processes
+    (``--collector multi``, or ``auto`` with several workers).
 
     Examples:
         >>> trial_cpus(["--collector", "multi", "--num-workers", "4"]), trial_cpus([])
         (5, 1)
+        >>> trial_cpus(["--num-workers", "2"]), trial_cpus(["--collector", "ray", "--num-workers", "8"])
+        (3, 1)
     """
     workers = int(_option(example_args, "--num-workers") or 1)
-    return 1 + (workers if _option(example_args, "--collector") == "multi" else 0)
+    kind = resolve_collector(_option(example_args, "--collector") or "auto", workers)
+    return 1 + (workers if kind == "multi" else 0)
 
 
 def _report_rows(report, rows: list[dict], done: int, seed: int) -> int:
