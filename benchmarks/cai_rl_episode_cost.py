@@ -63,6 +63,7 @@ import json
 import os
 import platform
 import pstats
+import runpy
 import shutil
 import subprocess
 import sys
@@ -126,15 +127,57 @@ class PhaseTimer:
         setattr(owner, name, wrapped)
 
 
-def load_example(code_root: Path):
-    sys.path.insert(0, str(code_root))
-    spec = importlib.util.spec_from_file_location(
-        "cai_ddpg_her", code_root / "examples" / "cai_ddpg_her.py"
-    )
-    example = importlib.util.module_from_spec(spec)
-    sys.modules["cai_ddpg_her"] = example  # dataclasses look the module up
-    spec.loader.exec_module(example)
-    return example
+class ExampleRun:
+    """What this script needs of ``examples/cai_ddpg_her.py`` at ``code_root``.
+
+    The config, the agent and ``make_env`` come from :mod:`torchrl_oc.cai.ddpg_her` (on
+    ``sys.path`` from ``code_root``); :meth:`main` runs the example script itself, as
+    ``python examples/cai_ddpg_her.py ARGV`` would, in this process so that its phases can be
+    timed (the functions it calls are patched where they are defined, before it imports them).
+    Revisions older than the library module kept these pieces in the script; for those (only a
+    ``--baseline-ref``) the script's module is loaded from its file instead.
+    """
+
+    def __init__(self, code_root: Path) -> None:
+        sys.path.insert(0, str(code_root))
+        self.script = code_root / "examples" / "cai_ddpg_her.py"
+        import torchrl_oc.utils as utils
+        import torchrl_oc.utils.plot as plot
+        import torchrl_oc.utils.run_dir as run_dir
+
+        if (code_root / "torchrl_oc" / "cai" / "ddpg_her.py").exists():
+            from torchrl_oc.cai import ddpg_her
+
+            self.module, self.legacy = ddpg_her, None
+            self.owners = {"evaluate_goal_policy": utils, "plot_runs": plot}
+            self.owners["save_checkpoint"] = run_dir
+        else:  # an old revision: everything in the script
+            spec = importlib.util.spec_from_file_location("cai_ddpg_her", self.script)
+            legacy = importlib.util.module_from_spec(spec)
+            sys.modules["cai_ddpg_her"] = legacy  # dataclasses look the module up
+            spec.loader.exec_module(legacy)
+            self.module = self.legacy = legacy
+            self.owners = dict.fromkeys(("evaluate_goal_policy", "plot_runs", "save_checkpoint"))
+            self.owners = {name: legacy for name in self.owners}
+        self.Agent = self.module.Agent
+        self.parse_config = self.module.parse_config
+        self.make_env = self.module.make_env
+
+    def main(self, argv: list[str]) -> dict:
+        if self.legacy is not None:
+            return self.legacy.main(argv)
+        saved = sys.argv
+        sys.argv = [str(self.script), *argv]
+        try:
+            runpy.run_path(str(self.script), run_name="__main__")
+        finally:
+            sys.argv = saved
+        logdir = self.parse_config(argv).logdir
+        return json.loads((logdir / "summary.json").read_text())
+
+
+def load_example(code_root: Path) -> ExampleRun:
+    return ExampleRun(code_root)
 
 
 def measure_variant(example, variant: str, args, logdir: Path) -> dict:
@@ -170,9 +213,9 @@ def measure_variant(example, variant: str, args, logdir: Path) -> dict:
         (example.Agent, "update", "ddpg_update", None),
         (trainer_mod.CAITrainer, "train", "model_train", None),
         (trainer_mod.CAITrainer, "rescore", "rescore", None),
-        (example, "evaluate_goal_policy", "evaluation", None),
-        (example, "plot_runs", "logging", None),
-        (example, "save_checkpoint", "checkpoint", note_checkpoint),
+        (example.owners["evaluate_goal_policy"], "evaluate_goal_policy", "evaluation", None),
+        (example.owners["plot_runs"], "plot_runs", "logging", None),
+        (example.owners["save_checkpoint"], "save_checkpoint", "checkpoint", note_checkpoint),
     ]
     saved = [(owner, name, getattr(owner, name, None)) for owner, name, _, _ in patched]
     for owner, name, phase, after in patched:
@@ -698,7 +741,10 @@ def main() -> None:
 
         torch.set_num_threads(1)
         result = json.loads(args.output.read_text()) if args.output.exists() else {}
-        result["model_curve"] = {"command": command, **model_curve(load_example(ROOT), args)}
+        from torchrl_oc.utils.host import host_info
+
+        curve = model_curve(load_example(ROOT), args)
+        result["model_curve"] = {"command": command, "host": host_info(), **curve}
         args.output.write_text(json.dumps(result, indent=1) + "\n")
         return
 
@@ -750,8 +796,11 @@ def main() -> None:
 
     import torch
 
+    from torchrl_oc.utils.host import host_info
+
     result = {
         "command": command,
+        "host": host_info(),
         "date": date,
         "machine": {
             "platform": platform.platform(),

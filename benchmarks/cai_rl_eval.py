@@ -17,7 +17,6 @@ seeds ``seed + 10**6 + episodes``).
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import math
 import sys
@@ -25,15 +24,27 @@ from pathlib import Path
 
 import torch
 
+from torchrl_oc.cai import ddpg_her as example
 from torchrl_oc.envs import make_env
 from torchrl_oc.utils import evaluate_goal_policy
+from torchrl_oc.utils.host import host_info
 from torchrl_oc.utils.run_dir import saved_config_argv
 
 ROOT = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("cai_example", ROOT / "examples" / "cai_ddpg_her.py")
-example = importlib.util.module_from_spec(_spec)
-sys.modules["cai_example"] = example
-_spec.loader.exec_module(example)
+
+
+def portable(path: str | Path) -> str:
+    """A run folder as ``$RUNS/<root>/<env>/<variant>/seed<k>`` (no machine paths in results).
+
+    Examples:
+        >>> portable("/home/me/torchrl_oc_runs/cai_rl_v7/FetchPickAndPlace/her/seed0")
+        '$RUNS/cai_rl_v7/FetchPickAndPlace/her/seed0'
+    """
+    path = Path(path).resolve()
+    try:
+        return str(path.relative_to(ROOT))
+    except ValueError:
+        return "$RUNS/" + "/".join(path.parts[-4:])
 
 
 def wilson(successes: float, n: int, z: float = 1.96) -> list[float]:
@@ -63,7 +74,7 @@ def evaluate(run_dir: Path, episodes: int, seed: int) -> dict:
     env.close()
     n = int(stats["eval_episodes"])
     return {
-        "run": str(run_dir),
+        "run": portable(run_dir),
         "env": cfg.env,
         "variant": cfg.variant,
         "seed": cfg.seed,
@@ -93,7 +104,9 @@ def main() -> None:
         rows.append(evaluate(run_dir, args.episodes, args.seed))
         print(json.dumps(rows[-1]), flush=True)
     out = {
-        "command": "python benchmarks/cai_rl_eval.py " + " ".join(sys.argv[1:]),
+        "command": "python benchmarks/cai_rl_eval.py "
+        + " ".join(portable(a) if Path(a).is_dir() else a for a in sys.argv[1:]),
+        "host": host_info(),
         "episodes": args.episodes,
         "seed": args.seed,
         "runs": rows,

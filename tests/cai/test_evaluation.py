@@ -1,7 +1,9 @@
 """Tests of the CAI evaluation pieces: detection metrics, datasets, scripted policy, evaluation."""
 
-import importlib.util
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -191,31 +193,22 @@ def test_slide1d_detection_data():
 
 
 def test_benchmark_script_runs(tmp_path):
-    """A tiny run of benchmarks/influence_detection.py writes its JSON and PNG."""
+    """A tiny run of benchmarks/influence_detection.py (as a user runs it) writes JSON and PNG."""
     path = Path(__file__).parents[2] / "benchmarks" / "influence_detection.py"
-    spec = importlib.util.spec_from_file_location("influence_detection_benchmark", path)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    out = bench.main(
-        [
-            "--env",
-            "Slide1D",
-            "--episodes",
-            "20",
-            "--epochs",
-            "1",
-            "--num-samples",
-            "8",
-            "--output-dir",
-            str(tmp_path),
-            "--no-progress",
-        ]
+    argv = ["--env", "Slide1D", "--episodes", "20", "--epochs", "1", "--num-samples", "8",
+            "--output-dir", str(tmp_path), "--no-progress"]  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, str(path), *argv],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
     )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads((tmp_path / "influence_detection.json").read_text())
     metrics = out["envs"]["Slide1D"]["metrics"]
     assert set(metrics) == {"cai", "cai_bf16", "entropy", "contacts"}
     assert 0.0 <= metrics["cai"]["auc"] <= 1.0
     # same candidate actions in bf16: scores close to fp32
     assert out["envs"]["Slide1D"]["bf16_vs_fp32_score_abs_error"]["mean"] < 0.05
-    saved = json.loads((tmp_path / "influence_detection.json").read_text())
-    assert saved["envs"]["Slide1D"]["data"]["episodes"] == 20
+    assert out["envs"]["Slide1D"]["data"]["episodes"] == 20
     assert (tmp_path / "influence_detection.png").stat().st_size > 0

@@ -34,3 +34,7 @@ __all__ = [
     "product_kl_to_mixture",
     "variational_kl_to_mixture",
 ]
+
+from torchrl_oc.cai import ddpg_her  # noqa: E402  (DDPG + HER with CAI: Config, Agent, ...)
+
+__all__ += ["ddpg_her"]
