@@ -362,6 +362,62 @@ def _earlier_scoring(data: dict) -> str:
     return f" Earlier runs: {'; '.join(parts)}." if parts else ""
 
 
+def collector_scaling(name: str = "collector_scaling.json") -> list[str]:
+    """Collection under ``local`` / ``multi`` / ``ray`` (``benchmarks/collector_scaling.py``), and
+    what more workers would change for whole runs, from the measured phase costs."""
+    data = _load(name)
+    if data is None:
+        return []
+    rows = []
+    for policy, results in data["results"].items():
+        for r in results:
+            update = r.get("weight_update_s")
+            rows.append(
+                f"| {policy} | {r['kind']} | {r['workers']} | {r['startup_s']:.1f} | "
+                f"{r['batch_s_median']:.2f} | {r['frames_per_s']:.0f} | "
+                + ("-" if update is None else f"{1000 * update:.0f}")
+                + " |"
+            )
+    lines = [
+        f"**Collectors** ({data['settings'].get('fetch_env', '')} CAI-all exploration policy and "
+        f"the SMORL ground-truth policy, {data['settings'].get('batches')} batches each; "
+        f"{data.get('contended', '')}), {_run(data)}:",
+        "",
+        "| policy | collector | workers | startup (s) | batch (s, median) | frames/s | weight "
+        "update (ms) |",
+        "|---|---|---|---|---|---|---|",
+        *rows,
+        "",
+        f"Ray: starting the local cluster took {data['ray_init_s']:.1f} s, and each batch costs "
+        f"{data['ray_per_batch_overhead_s']:.3f} s more than in a local worker.",
+        "",
+    ]
+    projection = data.get("cluster_projection") or {}
+    if projection.get("rows"):
+        counts = sorted(projection["rows"][0]["s_per_episode_with_n_workers"], key=int)
+        lines += [
+            f"What N collection workers would change for a training run: seconds per training "
+            f"episode ({projection.get('method', '')}):",
+            "",
+            "| measured run | variant | serial share | "
+            + " | ".join(f"N = {n}" for n in counts)
+            + " | max speedup |",
+            "|---|---|---|" + "---|" * len(counts) + "---|",
+        ]
+        for r in projection["rows"]:
+            options = " ".join(r.get("options", [])) or "release config"
+            lines.append(
+                f"| `{Path(r['file']).name}` ({options}) | {r['variant']} | "
+                f"{r['serial_share']:.2f} | "
+                + " | ".join(f"{r['s_per_episode_with_n_workers'][n]:.2f}" for n in counts)
+                + f" | {r['max_speedup']:.2f}x |"
+            )
+        lines.append("")
+    if data.get("sweep_projection"):
+        lines += [f"Seed sweeps: {data['sweep_projection']}.", ""]
+    return lines
+
+
 def env_throughput() -> list[str]:
     data = _load("env_throughput.json")
     if data is None:
@@ -1248,6 +1304,19 @@ def _seed_stats(name: str) -> dict | None:
     return None
 
 
+def _seed_cell(s: dict | None) -> str:
+    """``IQM [low, high] (n seeds, k partial; per seed ...)``; one seed: its value alone."""
+    if s is None:
+        return "-"
+    partial = s.get("n_partial", 0)
+    if s["n_seeds"] == 1:
+        return f"{s['per_seed'][0]:.2f} (1 seed{', partial' if partial else ''})"
+    return (
+        f"{s['iqm']:.2f} [{s['iqm_ci'][0]:.2f}, {s['iqm_ci'][1]:.2f}] (n {s['n_seeds']}, "
+        f"{partial} partial; per seed {', '.join(f'{v:.2f}' for v in s['per_seed'])})"
+    )
+
+
 def seeds_of(topic: str, unit: str):
     """A section with the ``seeds.json`` files under ``benchmarks/results/<topic>/``, whose
     budgets count ``unit``."""
@@ -1271,7 +1340,8 @@ def seeds(files: list[Path], unit: str = "episodes") -> list[str]:
             continue
         lines += [
             f"**Over seeds** (`{path.relative_to(RESULTS)}`: {data.get('statistic', 'IQM')}; "
-            f"n: seeds, of which partial: stopped before the budget), {_run(data)}:",
+            f"IQM [95 % interval] (n: seeds, of which partial: stopped before the budget), "
+            f"{_run(data)}:",
             "",
             "| run group | " + " | ".join(f"at {float(b):,.0f} {unit}" for b in budgets) + " |",
             "|---|" + "---|" * len(budgets),
@@ -1280,13 +1350,7 @@ def seeds(files: list[Path], unit: str = "episodes") -> list[str]:
             cells = []
             for b in budgets:
                 s = group.get("at", {}).get(b)
-                cells.append(
-                    "-"
-                    if s is None
-                    else f"{s['iqm']:.2f} [{s['iqm_ci'][0]:.2f}, {s['iqm_ci'][1]:.2f}] "
-                    f"(n {s['n_seeds']}, {s.get('n_partial', 0)} partial; per seed "
-                    f"{', '.join(f'{v:.2f}' for v in s['per_seed'])})"
-                )
+                cells.append(_seed_cell(s))
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         lines.append("")
     return lines
@@ -1664,8 +1728,12 @@ TOPICS = (
         ),
     ),
     (
-        "Environments",
-        (env_throughput, figures("fetch_rot_table_*.png", "multi_object_rearrange_*.png")),
+        "Environments and collectors",
+        (
+            env_throughput,
+            figures("fetch_rot_table_*.png", "multi_object_rearrange_*.png"),
+            collector_scaling,
+        ),
     ),
 )
 
