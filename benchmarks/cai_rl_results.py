@@ -8,7 +8,9 @@ The runs themselves are long and live outside the repository (checkpoints stay o
 For every run directory found (``<root>/<env>/<variant>/seed<k>/`` with a ``progress.csv``; the
 variant folder may carry a suffix, e.g. ``all-release-config``) this copies ``progress.csv``,
 ``progress.png``, ``config.json`` and ``command.txt`` (and ``summary.json`` of a finished run) to
-``benchmarks/results/cai_rl/<env>/<variant>/seed<k>/``, draws one overlay PNG per env
+``benchmarks/results/cai_rl/<env>/<variant>/seed<k>/`` (absolute paths in ``command.txt`` and
+``config.json`` rewritten as ``$RUNS/...``, ``$RUNS`` being ``--runs``, by default the root's
+parent), draws one overlay PNG per env
 (:mod:`torchrl_oc.utils.plot`) and writes ``benchmarks/results/cai_rl/summary.json`` over every
 run collected so far (from any root): per run the episodes reached (a run that has not reached its
 ``--episodes`` is marked partial), the last and best success rates, the first evaluation at or
@@ -24,28 +26,41 @@ import shutil
 import sys
 from pathlib import Path
 
+from torchrl_oc.cai.multi_seed import first_reaching
 from torchrl_oc.utils import ProgressLog
+from torchrl_oc.utils.host import host_info
 from torchrl_oc.utils.plot import plot_runs
 
 OUT = Path(__file__).resolve().parent / "results" / "cai_rl"
-FILES = ("progress.csv", "progress.png", "config.json", "command.txt", "summary.json")
+FILES = (
+    "progress.csv",
+    "progress.png",
+    "config.json",
+    "command.txt",
+    "summary.json",
+    "cai_calls.csv",
+)
+PATH_FILES = ("config.json", "command.txt")  # machine paths in these become $RUNS/...
 
 
-def first_reaching(rows: list[dict], level: float) -> float | None:
-    """The first evaluation's episodes with success at or above ``level``.
+def copy_run_file(source: Path, dest: Path, runs: Path) -> None:
+    """Copy ``source`` to ``dest``, writing ``runs`` (an absolute folder) as ``$RUNS``.
 
-    ``progress.csv`` holds float32 rates, so 45 of 50 reads 0.8999999761581421: the comparison
-    allows for that rounding (it missed such rows before).
-
-    >>> first_reaching([{"episodes": 100, "success_rate": 0.8999999761581421}], 0.9)
-    100
-    >>> first_reaching([{"episodes": 100, "success_rate": 0.88}], 0.9) is None
-    True
+    Examples:
+        >>> import tempfile
+        >>> tmp = Path(tempfile.mkdtemp())
+        >>> _ = (tmp / "command.txt").write_text("python x.py --logdir /home/me/runs/v9/all/seed0")
+        >>> copy_run_file(tmp / "command.txt", tmp / "out.txt", Path("/home/me/runs"))
+        >>> (tmp / "out.txt").read_text()
+        'python x.py --logdir $RUNS/v9/all/seed0'
     """
-    for row in rows:
-        if row["success_rate"] >= level - 1e-6:
-            return row["episodes"]
-    return None
+    if source.name not in PATH_FILES:
+        shutil.copy2(source, dest)
+        return
+    text = source.read_text()
+    for prefix in sorted({str(runs), str(runs.resolve())}, key=len, reverse=True):
+        text = text.replace(prefix.rstrip("/") + "/", "$RUNS/")
+    dest.write_text(text)
 
 
 def summarize(run_dir: Path) -> dict:
@@ -60,8 +75,16 @@ def summarize(run_dir: Path) -> dict:
         "seed": int(config["seed"]),
         "cai_multiplier": float(config.get("cai_multiplier", -1)),
         "cai_multiplier_initial": float(config.get("cai_multiplier_initial", 8.0)),
-        "cai_bf16": config.get("cai_bf16", "True") == "True",
-        "cai_score_bf16": config.get("cai_score_bf16", "False") == "True",
+        # --cai-precision replaced --cai-bf16 (default True) and --cai-score-bf16
+        "cai_precision": config.get(
+            "cai_precision", "bf16" if config.get("cai_bf16", "True") == "True" else "fp32"
+        ),
+        "cai_bf16": config.get("cai_precision") == "bf16"
+        if "cai_precision" in config
+        else config.get("cai_bf16", "True") == "True",
+        "cai_score_bf16": config.get("cai_score_precision") == "bf16"
+        if "cai_score_precision" in config
+        else config.get("cai_score_bf16", "False") == "True",
         # runs from before these options existed used the shared head and per-episode targets
         "cai_variance_head": config.get("cai_variance_head", "shared"),
         "target_update": config.get("target_update", "episode"),
@@ -94,6 +117,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("root", type=Path, help="folder holding <env>/<variant>/seed<k>/ runs")
     parser.add_argument("--output", type=Path, default=OUT)
+    parser.add_argument(
+        "--runs",
+        type=Path,
+        default=None,
+        help="the folder written as $RUNS in command.txt / config.json (default: root's parent)",
+    )
     args = parser.parse_args()
     runs = sorted(p.parent for p in args.root.glob("*/*/seed*/progress.csv"))
     if not runs:
@@ -104,9 +133,10 @@ def main() -> None:
         env, variant, seed = run.parts[-3:]
         dest = args.output / env / variant / seed
         dest.mkdir(parents=True, exist_ok=True)
+        runs = (args.runs or args.root.resolve().parent).absolute()
         for name in FILES:
             if (run / name).exists():
-                shutil.copy2(run / name, dest / name)
+                copy_run_file(run / name, dest / name, runs)
     # the summary covers every collected run, from this root and from earlier ones
     summaries = []
     by_env: dict[str, list[Path]] = {}
@@ -116,13 +146,17 @@ def main() -> None:
     for env, dirs in by_env.items():
         plot_runs(dirs, args.output / f"{env}_success.png", title=f"{env}: success rate")
         plot_runs(dirs, args.output / f"{env}_object_moved.png", metric="object_moved", title=env)
-    command = "python benchmarks/cai_rl_results.py " + " ".join(sys.argv[1:])
+    runs = (args.runs or args.root.resolve().parent).absolute()
+    root = str(OUT.parents[2]) + "/"  # the checkout: paths inside it relative
+    command = "python benchmarks/cai_rl_results.py " + " ".join(
+        str(Path(a).resolve()).replace(root, "") if Path(a).exists() else a for a in sys.argv[1:]
+    ).replace(str(runs.resolve()), "$RUNS")
     previous = args.output / "summary.json"
     commands = []
     if previous.exists():
         old = json.loads(previous.read_text())
         commands = old.get("commands", [old["command"]] if "command" in old else [])
-    result = {"commands": sorted({*commands, command}), "runs": summaries}
+    result = {"commands": sorted({*commands, command}), "host": host_info(), "runs": summaries}
     (args.output / "summary.json").write_text(json.dumps(result, indent=1) + "\n")
 
 

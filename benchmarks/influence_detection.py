@@ -522,8 +522,11 @@ def _run(args, command: str) -> dict:
                 f"{k} AUC {v['auc']:.3f} AP {v['ap']:.3f} F1 {v['f1']:.3f}" for k, v in m.items()
             )
         )
+    from torchrl_oc.utils.host import host_info
+
     out = {
         "command": command,
+        "host": host_info(),
         "machine": {
             "python": platform.python_version(),
             "torch": torch.__version__,
