@@ -1649,7 +1649,12 @@ def claims() -> list[str]:
             "DINOSAUR / VideoSAUR: feature reconstruction finds objects",
             "MOVi-E video FG-ARI 73.9 (VideoSAUR); not reproducible here (no datasets)",
             _discovery(),
-            "`python benchmarks/object_discovery.py`",
+            "`python benchmarks/object_discovery.py`"
+            + (
+                ", `python benchmarks/object_discovery_textured.py`"
+                if (RESULTS / "object_discovery_textured.json").exists()
+                else ""
+            ),
         ),
     ]
     return [
