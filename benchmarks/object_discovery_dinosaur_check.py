@@ -43,7 +43,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from torchrl_oc.metrics import fg_ari, mbo
+from torchrl_oc.metrics import fg_ari, mbo, video_fg_ari
 from torchrl_oc.modules import load_slot_model
 from torchrl_oc.slot_training import (
     SlotTrainConfig,
@@ -130,6 +130,34 @@ def ceiling(seg: torch.Tensor, patch_size: int) -> dict:
     return {"fg_ari": float(fg_ari(masks, seg).nanmean()), "mbo": float(mbo(masks, seg).nanmean())}
 
 
+def attention_loss(model, batch) -> torch.Tensor:
+    """``--decoder attention``: each patch rebuilt from Slot Attention's own attention ``a``
+    and the slots' attention-weighted mean features (soft k-means; the feature analogue of the
+    pixel model's mean-colour decoder, not the paper's), weighted per patch like the MLP's."""
+    x = batch["features"]
+    _, a = model.slot_attention(model.projection(x))  # [B, K, N], softmax over K
+    mean = (a @ x) / a.sum(-1, keepdim=True).clamp_min(1e-6)  # [B, K, F]
+    err = (a.transpose(1, 2) @ mean - batch["target"]).pow(2).mean(-1)  # [B, N]
+    return (batch["weight"] * err).mean()
+
+
+@torch.no_grad()
+def attention_metrics(model, frames, features, seed: int) -> dict:
+    """FG-ARI / mBO of Slot Attention's attention (every frame from the same initial slots, as
+    :func:`~torchrl_oc.slot_training.slot_masks`), upsampled bilinearly to the image."""
+    init = model.slot_attention.sample_slots((1,), generator=torch.Generator().manual_seed(seed))
+    flat = features.flatten(0, 1)
+    _, a = model.slot_attention(model.projection(flat), init.expand(flat.shape[0], -1, -1))
+    g = model.extractor.grid_size
+    size = frames["segmentation"].shape[-2:]
+    masks = nn.functional.interpolate(a.reshape(-1, a.shape[1], *g), size=size, mode="bilinear")
+    masks = masks.reshape(*features.shape[:2], *masks.shape[1:])
+    seg = frames["segmentation"].long()
+    return {"fg_ari": float(fg_ari(masks, seg).nanmean()), "mbo": float(mbo(masks, seg).nanmean()),
+            "video_fg_ari": float(video_fg_ari(masks, seg).nanmean()),
+            "mask_max_mean": float(masks.max(2).values.mean())}  # fmt: skip
+
+
 def get_frames(args):
     if args.frames is not None:
         train, info = load_slot_frames(args.frames / "train.pt")
@@ -158,6 +186,8 @@ def main(argv=None) -> dict:
     p.add_argument("--checkpoint", type=Path, default=RESULTS / "slots" / "slots.pt")
     p.add_argument("--noise", type=float, default=0.05)
     p.add_argument("--position", type=float, default=0.5, help="weight of the position code")
+    p.add_argument("--decoder-type", choices=("mlp", "attention"), default="mlp",
+                   help="mlp: DINOSAUR's MLP patch decoder; attention: attention_loss")  # fmt: skip
     p.add_argument("--decoder-hidden", type=int, default=128)
     p.add_argument("--decoder-layers", type=int, default=3)
     p.add_argument("--patch-size", type=int, default=4, help="4: the committed DINOSAUR's")
@@ -171,8 +201,10 @@ def main(argv=None) -> dict:
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    suffix = ("" if args.features == "onehot" else "_encoder") + (
-        "" if args.patch_size == 4 else f"_p{args.patch_size}"
+    suffix = (
+        ("" if args.features == "onehot" else "_encoder")
+        + ("" if args.patch_size == 4 else f"_p{args.patch_size}")
+        + ("" if args.decoder_type == "mlp" else f"_{args.decoder_type}")
     )
     out_path = args.out or RESULTS / f"object_discovery_dinosaur_check{suffix}.json"
     train, held_out, frames_env = get_frames(args)
@@ -196,7 +228,8 @@ def main(argv=None) -> dict:
     pixels = train["pixels"].reshape(-1, *train["pixels"].shape[-3:])
     background = background_image(pixels)
     data = prepare_training_data(model, train["pixels"], background, cfg, features=f_train)
-    params = [p for n, p in model.named_parameters() if not n.startswith("extractor.")]
+    skip = ("extractor.",) if args.decoder_type == "mlp" else ("extractor.", "decoder.")
+    params = [p for n, p in model.named_parameters() if not n.startswith(skip)]
     optim = torch.optim.Adam(params, lr=cfg.lr)
     sched = torch.optim.lr_scheduler.LambdaLR(optim, lambda s: lr_factor(s, cfg))
     gen = torch.Generator().manual_seed(cfg.seed)
@@ -204,7 +237,11 @@ def main(argv=None) -> dict:
     model.train()
     for step in range(1, cfg.total_steps + 1):
         t0 = time.perf_counter()
-        loss = train_loss(model, sample_batch(data, cfg, gen), background, cfg, gen)
+        batch = sample_batch(data, cfg, gen)
+        if args.decoder_type == "mlp":
+            loss = train_loss(model, batch, background, cfg, gen)
+        else:
+            loss = attention_loss(model, batch)
         optim.zero_grad(set_to_none=True)
         loss.backward()
         nn.utils.clip_grad_norm_(params, cfg.grad_clip)
@@ -213,13 +250,16 @@ def main(argv=None) -> dict:
         wall += time.perf_counter() - t0
         losses.append(float(loss.detach()))
         if step % args.eval_every == 0 or step == cfg.total_steps:
-            metrics = evaluate_slot_model(model, held_out, seed=cfg.seed, features=f_eval)
             model.eval()
-            with torch.no_grad():
-                masks = model(None, features=f_eval.flatten(0, 1)[:64]).masks
+            if args.decoder_type == "mlp":
+                metrics = evaluate_slot_model(model, held_out, seed=cfg.seed, features=f_eval)
+                with torch.no_grad():
+                    masks = model(None, features=f_eval.flatten(0, 1)[:64]).masks
+                metrics["mask_max_mean"] = float(masks.max(1).values.mean())
+            else:
+                metrics = attention_metrics(model, held_out, f_eval, cfg.seed)
             model.train()
             rows.append({"step": step, "loss": sum(losses) / len(losses), **metrics,
-                         "mask_max_mean": float(masks.max(1).values.mean()),
                          "images_per_s": step * cfg.batch_size / wall})  # fmt: skip
             losses = []
             print(json.dumps(rows[-1]), flush=True)
@@ -230,6 +270,7 @@ def main(argv=None) -> dict:
         ).replace(str(Path.home()), "~"),
         "host": host_info(),
         "features": args.features,
+        "decoder": args.decoder_type,
         "feature_dim": int(f_train.shape[-1]),
         "noise": args.noise if args.features == "onehot" else None,
         "position": args.position if args.features == "onehot" else None,
