@@ -121,9 +121,10 @@ class SlotEntities(Transform):
     **Re-identification check.** Every object slot seen after the first frame of an episode
     either re-identifies an entity (within ``alpha``) or starts a new one. :attr:`reid_rate` is
     the share of the first kind since construction (or :meth:`reset_reid_stats`). Objects that
-    stay in the scene re-identify almost always with a slot model that matches across time
-    (0.997 for the committed encoder on ``MultiObjectRearrange``, ``max_age=10``, in
-    ``benchmarks/results/influence_detection_slots.json``); when the rate falls below
+    stay in the scene re-identify almost always with a slot model that matches across time,
+    and rarely with one that does not (``benchmarks/influence_detection_slots.py`` measures
+    both: ``reid_rate_held_out`` for the committed encoder, ``reid_rate_broken_encoder`` for
+    an untrained one); when the rate falls below
     ``min_reid_rate`` once ``reid_check_after`` slots are counted, a ``UserWarning`` (or, with
     ``on_low_reid="raise"``, a ``RuntimeError``) names the rate: entity identities, and any CAI
     score computed on them, would then be meaningless.
