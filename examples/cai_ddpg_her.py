@@ -57,6 +57,7 @@ from torchrl_oc.cai.ddpg_her import (
     parse_config,
     stop_message,
 )
+from torchrl_oc.collectors import check_collector, resolve_collector
 from torchrl_oc.envs import make_env
 from torchrl_oc.utils import ProgressLog, evaluate_goal_policy
 from torchrl_oc.utils.plot import plot_runs
@@ -67,6 +68,7 @@ def main(argv: list[str] | None = None) -> dict:
     cfg = parse_config(argv, description=__doc__.splitlines()[0])
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
+    check_collector(cfg.collector, cfg.num_workers)  # Ray and its cluster, before writing
     prepare_logdir(cfg, cfg.logdir, cfg.resume, RESUMABLE)
     eval_env = make_env(cfg.env)
     agent = Agent(cfg, eval_env)
@@ -79,6 +81,9 @@ def main(argv: list[str] | None = None) -> dict:
     if state is not None:  # after building the collector, which may draw random numbers
         load_checkpoint(checkpoint, {"replay_buffer": agent.rb})
         agent.load_state_dict(state["agent"])
+    remote = resolve_collector(cfg.collector, cfg.num_workers) != "local"
+    if remote:  # the workers hold the weights the policy had when the collector was built
+        collector.update_policy_weights_()
     collector.set_seed(cfg.seed + 1000 * run["episodes"])
     log = ProgressLog(cfg.logdir / "progress.csv", COLUMNS, rows=run["rows"])
     diagnostics = make_diagnostics(cfg, agent, eval_env)
@@ -106,7 +111,7 @@ def main(argv: list[str] | None = None) -> dict:
                     beta = 0.4 + 0.6 * min(1.0, run["episodes"] / cfg.episodes)
                 stats = agent.update(cfg.updates_per_episode * n_episodes, beta)
                 run["updates"] += cfg.updates_per_episode * n_episodes
-                if cfg.num_workers > 1:
+                if remote:
                     collector.update_policy_weights_()
             bar.update(n_episodes)
             if run["episodes"] % cfg.eval_every < n_episodes or run["episodes"] >= cfg.episodes:

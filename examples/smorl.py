@@ -57,6 +57,7 @@ from pathlib import Path
 import torch
 from tqdm.auto import tqdm
 
+from torchrl_oc.collectors import check_collector, resolve_collector
 from torchrl_oc.smorl import (
     NonFiniteLossError,
     SMORLAgent,
@@ -132,6 +133,7 @@ def main(argv: list[str] | None = None) -> dict:
     init_env_steps = 0  # a resumed run gets its networks from its own checkpoint
     if cfg.init_from and not cfg.resume:
         init_env_steps = init_networks(agent, cfg.init_from)  # before anything is written
+    check_collector(cfg.collector, cfg.num_workers)  # Ray and its cluster, before writing
     prepare_logdir(cfg, cfg.logdir, cfg.resume, RESUMABLE)
     evaluator = SMORLEvaluator(cfg, agent)
     run = {"env_steps": 0, "episodes": 0, "updates": 0, "update_credit": 0.0, "rows": []}
@@ -145,6 +147,9 @@ def main(argv: list[str] | None = None) -> dict:
     collector = make_collector(cfg, agent, run["env_steps"])
     if state is not None:  # after building the collector, which may draw random numbers
         agent.load_state_dict(load_checkpoint(checkpoint, {"replay_buffer": agent.rb})["agent"])
+    remote = resolve_collector(cfg.collector, cfg.num_workers) != "local"
+    if remote:  # the workers hold the weights the policy had when the collector was built
+        collector.update_policy_weights_()
 
     def reseed() -> None:  # at the start and at every checkpoint, as a resumed run does
         collector.set_seed(cfg.seed + 1000 * run["episodes"])
@@ -177,7 +182,7 @@ def main(argv: list[str] | None = None) -> dict:
                 raise NonFiniteLossError(non_finite_message(err, run, cfg, checkpoint)) from err
             run["update_s"] += time.perf_counter() - t0
             run["updates"] += n_updates
-            if cfg.num_workers > 1:
+            if remote:
                 collector.update_policy_weights_()
         bar.update(frames)
         done = run["env_steps"] >= cfg.steps

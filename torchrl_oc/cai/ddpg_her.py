@@ -45,10 +45,10 @@ from typing import Literal
 
 import torch
 from tensordict.nn import TensorDictModule
-from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.data import LazyTensorStorage, PrioritizedSampler, RandomSampler
 from torchrl.modules import ValueOperator
 
+from torchrl_oc import collectors
 from torchrl_oc.cai.bonus import CAIRewardBonus
 from torchrl_oc.cai.diagnostics import CAICallDiagnostics, load_or_make_held_out
 from torchrl_oc.cai.exploration import CausalActionExploration
@@ -56,6 +56,7 @@ from torchrl_oc.cai.sampler import CAIPrioritizedSampler
 from torchrl_oc.cai.schedule import CAISchedule
 from torchrl_oc.cai.scorer import CAIScorer
 from torchrl_oc.cai.trainer import CAITrainer, NonFiniteError
+from torchrl_oc.collectors import resolve_collector
 from torchrl_oc.data import GoalReachedReward, HERReplayBuffer
 from torchrl_oc.envs import make_env
 from torchrl_oc.modules import GaussianTransitionModel, GoalConditionedMLP, RunningNormalizer
@@ -96,7 +97,7 @@ COLUMNS = (
     "wall_time_s",
 )
 # options that may differ between a run and its resumption
-RESUMABLE = {"episodes", "resume", "checkpoint_every", "num_workers", "progress"}
+RESUMABLE = {"episodes", "resume", "checkpoint_every", "num_workers", "collector", "progress"}
 
 
 @dataclasses.dataclass
@@ -118,7 +119,13 @@ class Config:
     logdir: Path = Path("runs/cai_ddpg_her")
     """where config.json, progress.csv, progress.png and checkpoint/ go"""
     num_workers: int = 1
-    """envs, each in its own process when > 1 (MultiSyncCollector)"""
+    """training envs (--collector auto: each in its own process when > 1)"""
+    collector: Literal["auto", "local", "multi", "ray"] = "auto"
+    """who steps the --num-workers training envs (torchrl_oc.collectors.make_collector): local
+    (this process), multi (a process each, MultiSyncCollector), ray (a Ray actor each, on the
+    cluster at RAY_ADDRESS, else on a local cluster of --num-workers CPUs; needs
+    `pip install torchrl_oc[distributed]`; CAI-act's model is sent to the workers only after a
+    training call), auto (local for one env, multi for more); evaluation stays here"""
     checkpoint_every: int = 100
     """episodes between checkpoints (0: never)"""
     resume: bool = False
@@ -335,7 +342,7 @@ class Agent:
         explorer_scorer = None
         # torch.Generator objects cannot be sent to spawned collector workers: with several
         # workers the policy draws from the global RNG (such runs are not bit-reproducible)
-        seeded = cfg.num_workers == 1
+        seeded = resolve_collector(cfg.collector, cfg.num_workers) == "local"
         if v in CAI_VARIANTS:
             model = GaussianTransitionModel(
                 obs_dim, act_dim, goal_dim, variance_head=cfg.cai_variance_head
@@ -508,13 +515,12 @@ def make_collector(cfg: Config, agent: Agent, episodes_done: int):
         reset_at_each_iter=True,
         auto_register_policy_transforms=False,
     )
-    if cfg.num_workers == 1:
-        collector = Collector(make_env(cfg.env), agent.policy, **kwargs)
-    else:
-        collector = MultiSyncCollector(
-            [env_factory(cfg)] * cfg.num_workers, agent.policy, cat_results="stack", **kwargs
-        )
-    return collector
+    scorer = agent.policy.scorer  # CAI-act's model: sent to ray workers when it was trained
+    versioned = {scorer: lambda: agent.cai.train_calls} if scorer is not None else None
+    return collectors.make_collector(
+        cfg.collector, env_factory(cfg), agent.policy, num_workers=cfg.num_workers,
+        versioned=versioned, **kwargs,
+    )  # fmt: skip
 
 
 def make_diagnostics(cfg: Config, agent: Agent, env) -> CAICallDiagnostics | None:

@@ -11,6 +11,7 @@ from torchrl.data import LazyTensorStorage
 from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss
 
+from torchrl_oc.collectors import resolve_collector
 from torchrl_oc.data import HERReplayBuffer
 from torchrl_oc.modules import (
     GoalConditionedMLP,
@@ -205,7 +206,8 @@ class SMORLAgent:
             torch._inductor.config.fallback_random = True
             self._loss_terms = torch.compile(self.loss_terms)
         # goals of the training envs: seeded in the main process (workers use their global RNG)
-        self.goal_generator = torch.Generator() if cfg.num_workers == 1 else None
+        local = resolve_collector(cfg.collector, cfg.num_workers) == "local"
+        self.goal_generator = torch.Generator() if local else None
 
     def update(self, n: int) -> dict[str, float]:
         """``n`` SAC updates on relabelled batches, each followed by a soft target update."""

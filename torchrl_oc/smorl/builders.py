@@ -12,9 +12,9 @@ import functools
 import math
 
 import torch
-from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.envs import FlattenObservation, TransformedEnv
 
+from torchrl_oc import collectors
 from torchrl_oc.envs import make_env
 from torchrl_oc.envs._rearrange_scene import TABLE_CENTER
 from torchrl_oc.smorl.agent import SMORLAgent
@@ -165,8 +165,8 @@ def train_env_factory(cfg: SMORLConfig, agent: SMORLAgent):
 
 
 def make_collector(cfg: SMORLConfig, agent: SMORLAgent, env_steps_done: int):
-    """torchrl's ``Collector`` (one env) or ``MultiSyncCollector`` (``--num-workers``) of whole
-    training episodes, for the env steps left after ``env_steps_done``; uniform random actions
+    """The ``--collector`` (:func:`torchrl_oc.collectors.make_collector`: this process, worker
+    processes or Ray actors) of ``--num-workers`` envs' whole training episodes, for the env steps left after ``env_steps_done``; uniform random actions
     in the warm-up (``--warmup-policy random``)."""
     steps = episode_steps(cfg)
     per_batch = steps * cfg.num_workers
@@ -180,9 +180,7 @@ def make_collector(cfg: SMORLConfig, agent: SMORLAgent, env_steps_done: int):
         reset_at_each_iter=True,
         auto_register_policy_transforms=False,
     )
-    factory = train_env_factory(cfg, agent)
-    if cfg.num_workers == 1:
-        return Collector(factory(), agent.actor, **kwargs)
-    return MultiSyncCollector(
-        [factory] * cfg.num_workers, agent.actor, cat_results="stack", **kwargs
-    )
+    return collectors.make_collector(
+        cfg.collector, train_env_factory(cfg, agent), agent.actor, num_workers=cfg.num_workers,
+        **kwargs,
+    )  # fmt: skip

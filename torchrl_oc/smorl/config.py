@@ -47,7 +47,16 @@ WORKSPACES = {
 }
 #: options that may differ between a run and its resumption (``--resume``)
 RESUMABLE = frozenset(
-    {"steps", "resume", "checkpoint_every", "num_workers", "progress", "compile", "precision"}
+    {
+        "steps",
+        "resume",
+        "checkpoint_every",
+        "num_workers",
+        "collector",
+        "progress",
+        "compile",
+        "precision",
+    }
 )
 
 
@@ -92,7 +101,12 @@ class SMORLConfig:
     logdir: Path = Path("runs/smorl")
     """where config.json, progress.csv, progress.png and checkpoint/ go"""
     num_workers: int = 1
-    """envs, each in its own process when > 1 (MultiSyncCollector)"""
+    """training envs (--collector auto: each in its own process when > 1)"""
+    collector: Literal["auto", "local", "multi", "ray"] = "auto"
+    """who steps the --num-workers training envs (torchrl_oc.collectors.make_collector): local
+    (this process), multi (a process each, MultiSyncCollector), ray (a Ray actor each, on the
+    cluster at RAY_ADDRESS, else on a local cluster of --num-workers CPUs; needs
+    `pip install torchrl_oc[distributed]`), auto (local for one env, multi for more)"""
     checkpoint_every: int = 10000
     """env steps between checkpoints (0: only at the end)"""
     resume: bool = False
