@@ -67,3 +67,20 @@ def test_smorl_run_on_ray_resumes(tmp_path):
     assert [r["env_steps"] for r in ProgressLog.read(logdir / "progress.csv")] == [40, 80]
     summary = json.loads((logdir / "summary.json").read_text())
     assert summary["env_steps"] == 80 and summary["updates"] > 0
+
+
+@pytest.mark.slow
+def test_cai_all_run_on_ray_resumes(tmp_path):
+    logdir = tmp_path / "run"
+    args = [
+        *CAI_SMALL, "--variant", "all", "--cai-train-every", "4", "--cai-multiplier-initial",
+        "0.25", "--cai-multiplier", "0.1", "--cai-samples", "8", "--cai-diagnostics-episodes", "1",
+        "--collector", "ray", "--num-workers", "2", "--logdir", logdir,
+    ]  # fmt: skip
+    first = run("cai_ddpg_her", [*args, "--episodes", "8"])
+    assert first.returncode == 0, first.stderr[-2000:]
+    second = run("cai_ddpg_her", [*args, "--episodes", "12", "--resume"])
+    assert second.returncode == 0, second.stderr[-2000:]
+    assert [r["episodes"] for r in ProgressLog.read(logdir / "progress.csv")] == [4, 8, 12]
+    summary = json.loads((logdir / "summary.json").read_text())
+    assert summary["episodes"] == 12 and len(summary["cai_history"]) >= 2
