@@ -43,6 +43,7 @@ from tqdm import tqdm
 
 import torchrl_oc  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from torchrl_oc.envs import _checks, fetch, make_env, multi_object_rearrange, slide1d
+from torchrl_oc.utils.host import host_info
 
 RESULTS = Path(__file__).parent / "results" / "action_check_overhead.json"
 #: the env modules that call check_finite_action (each imported the name)
@@ -196,6 +197,7 @@ def main() -> None:
         )
 
     out = {
+        "host": host_info(),
         "command": "python " + " ".join(sys.argv),
         "machine": {
             "platform": platform.platform(),

@@ -43,6 +43,7 @@ from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffe
 
 import torchrl_oc  # noqa: F401  (sets up the environment as every script does)
 from torchrl_oc.cai.sampler import CAIPrioritizedSampler
+from torchrl_oc.utils.host import host_info
 
 RESULTS = Path(__file__).parent / "results" / "cai_sampler_speed.json"
 
@@ -181,6 +182,7 @@ def main() -> None:
         / results["random_sample_after_extend"]["median_ms"],
     }
     out = {
+        "host": host_info(),
         "command": "python " + " ".join(sys.argv),
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "machine": {

@@ -29,6 +29,7 @@ from tqdm import tqdm
 import torchrl_oc  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from torchrl_oc.envs import make_env
 from torchrl_oc.envs.fetch import FETCH_TASKS, set_fetch_camera
+from torchrl_oc.utils.host import host_info
 
 RESULTS = Path(__file__).parent / "results" / "env_throughput.json"
 
@@ -134,6 +135,7 @@ def main() -> None:
             tqdm.write(json.dumps(row))
 
     out = {
+        "host": host_info(),
         "command": "python " + " ".join(sys.argv),
         "machine": {
             "platform": platform.platform(),

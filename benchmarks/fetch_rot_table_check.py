@@ -48,6 +48,7 @@ from tqdm import tqdm  # noqa: E402
 
 from torchrl_oc.envs.fetch import set_fetch_camera  # noqa: E402
 from torchrl_oc.envs.fetch_rot_table import FetchRotTableEnv  # noqa: E402
+from torchrl_oc.utils.host import host_info
 
 _RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 _CAMERA = "external_camera_0"
@@ -200,6 +201,7 @@ def main() -> None:
     seeds = range(args.seed, args.seed + args.episodes)
     episodes = [run_episode(env, s, steps) for s in tqdm(seeds, desc="episodes", unit="ep")]
     summary = {
+        "host": host_info(),
         "command": shlex.join(sys.orig_argv),
         "date": datetime.now().isoformat(timespec="seconds"),
         "episodes": args.episodes,

@@ -25,6 +25,7 @@ from pathlib import Path
 import torch
 
 from torchrl_oc.envs.multi_object_rearrange import MultiObjectRearrangeEnv
+from torchrl_oc.utils.host import host_info
 
 OUT = Path(__file__).resolve().parent / "results" / "multi_object_rearrange_reset.json"
 
@@ -61,6 +62,7 @@ def main() -> None:
         env.close()
     median = {k: statistics.median(r[k] for r in rounds) for k in rounds[0] if k != "load_avg_1min"}
     out = {
+        "host": host_info(),
         "command": "python benchmarks/multi_object_rearrange_reset.py " + " ".join(sys.argv[1:]),
         "machine": {"cpu_count": os.cpu_count(), "threads": 1, "python": platform.python_version()},
         "n_objects": args.n_objects,

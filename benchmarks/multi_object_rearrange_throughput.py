@@ -32,6 +32,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from torchrl_oc.envs.multi_object_rearrange import MultiObjectRearrangeEnv  # noqa: E402
+from torchrl_oc.utils.host import host_info
 
 _RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 _CONFIGS = {
@@ -142,6 +143,7 @@ def main() -> None:
                 f"(load {os.getloadavg()[0]:.1f})"
             )
     result = {
+        "host": host_info(),
         "command": "python "
         + " ".join(["benchmarks/multi_object_rearrange_throughput.py"] + sys.argv[1:]),
         "torch": torch.__version__,

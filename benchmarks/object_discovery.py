@@ -82,6 +82,7 @@ from torchrl_oc.slot_training import (
 )
 from torchrl_oc.transforms import SlotEncoderTransform, slot_what, slot_where
 from torchrl_oc.utils import ProgressLog
+from torchrl_oc.utils.host import host_info
 from torchrl_oc.utils.slot_data import collect_slot_frames, frames_to_float
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -455,6 +456,7 @@ def main(argv=None) -> dict:
             {"step": r["step"], "fg_ari": r["fg_ari"], "mbo": r["mbo"], "puck_mse": r["puck_mse"]}
             for r in curve
         ],
+        "host": host_info(),
         "machine": {"threads": 1, "processor": platform.processor() or platform.machine()},
         "written": time.strftime("%Y-%m-%d"),
         "latency_history": latency_history(args.out, key),

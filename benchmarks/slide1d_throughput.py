@@ -21,6 +21,7 @@ import time
 import torch
 
 from torchrl_oc.envs.slide1d import Slide1DEnv
+from torchrl_oc.utils.host import host_info
 
 
 def _time_loop(env: Slide1DEnv, n_steps: int, auto_reset: bool) -> float:
@@ -82,6 +83,7 @@ def main() -> None:
                 }
             )
     record = {
+        "host": host_info(),
         "command": "python benchmarks/slide1d_throughput.py "
         + " ".join(
             [f"--batch-sizes {' '.join(map(str, args.batch_sizes))}", f"--steps {args.steps}"]

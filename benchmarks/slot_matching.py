@@ -36,6 +36,7 @@ from tqdm.auto import tqdm
 
 from torchrl_oc.envs.multi_object_rearrange import observation_slices
 from torchrl_oc.smorl import MatchingReward, make_slot_transform, make_smorl_env
+from torchrl_oc.utils.host import host_info
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results" / "slot_matching.json"
@@ -176,6 +177,7 @@ def main(argv=None) -> dict:
             rows += run_episode(env, args, generator)
     env.close()
     result = {
+        "host": host_info(),
         "command": "python benchmarks/slot_matching.py " + " ".join(argv or sys.argv[1:]),
         "encoder": str(args.encoder),
         "n_objects": args.n_objects,

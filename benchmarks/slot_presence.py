@@ -31,6 +31,7 @@ from tqdm.auto import tqdm
 
 from torchrl_oc.smorl import SLOT_PRESENCE, GoalSpaceDensity, make_slot_transform, make_smorl_env
 from torchrl_oc.transforms import slot_spread
+from torchrl_oc.utils.host import host_info
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results" / "slot_presence.json"
@@ -170,6 +171,7 @@ def main(argv=None) -> dict:
     torch.set_num_threads(1)
     make_slot_transform("slots", args.encoder)  # a clear error before anything runs
     result = {
+        "host": host_info(),
         "command": "python benchmarks/slot_presence.py " + " ".join(argv or sys.argv[1:]),
         "encoder": str(args.encoder.resolve().relative_to(ROOT))
         if args.encoder.resolve().is_relative_to(ROOT)
