@@ -228,6 +228,7 @@ def train_and_score(
     args,
     desc,
 ):
+    torch.manual_seed(args.seed)  # the model's initial weights
     model = SlotTransitionModel(
         num_entities, entity_dim, 2, 2, num_cells=args.num_cells, depth=args.depth,
         min_var=args.min_var, observation_key=obs_key,
@@ -490,6 +491,7 @@ def main(argv=None) -> dict:
 
 
 def _main(args, command: str) -> dict:
+    args.out.parent.mkdir(parents=True, exist_ok=True)
     encoder = SlotEncoderTransform.from_checkpoint(args.encoder, **SLOT_PRESENCE["objects"])
     meta = encoder.checkpoint_metadata
     env_kwargs = {"image_size": tuple(encoder.image_size)}
@@ -511,7 +513,9 @@ def _main(args, command: str) -> dict:
             _, build = load_slot_model(args.encoder)
             torch.manual_seed(args.seed)
             broken = SLOT_MODELS[build["model"]].build(**build["build_kwargs"])
-            broken_enc = SlotEncoderTransform(broken, init="random", **SLOT_PRESENCE["objects"])
+            # every slot covering 0.2 % of the image counts (untrained masks are all spread
+            # like the background, so "objects" presence would count none)
+            broken_enc = SlotEncoderTransform(broken, init="random", **SLOT_PRESENCE["area"])
             test = tensors["test"]
             sub = test[: min(8, test.shape[0])]
             td = TensorDict({"pixels": tensors["pixels"][: sub.shape[0]]}, sub.shape)
@@ -522,7 +526,8 @@ def _main(args, command: str) -> dict:
                                max_age=args.max_age, min_reid_rate=0.0)  # fmt: skip
             ent(td)
             reid_broken[str(n)] = {
-                "model": f"untrained {build['model']} (seed {args.seed}), init='random'",
+                "model": f"untrained {build['model']} (seed {args.seed}), init='random', "
+                "SLOT_PRESENCE['area']",
                 "episodes": sub.shape[0],
                 "reid_rate": None if ent.reid_rate is None else round(ent.reid_rate, 4),
             }
