@@ -327,10 +327,10 @@ def influence_detection_slots(name: str = "influence_detection_slots.json") -> l
     ]
 
 
-def scoring_speed() -> list[str]:
-    data = _load("cai_scoring_speed.json")
+def scoring_speed(name: str = "cai_scoring_speed.json") -> list[str]:
+    data = _load(name)
     if data is None:
-        return _missing("cai_scoring_speed.json")
+        return _missing(name)
     best, err = data["best"], data["bf16_vs_fp32"]
     memory = {row["dtype"]: row["peak_increase_mib"] for row in data["memory_100k_states"]}
     return [
@@ -671,6 +671,24 @@ def model_update(name: str = "cai_model_update.json", note: str = "") -> list[st
         *rows,
         "",
     ]
+
+
+def model_update_other_hosts() -> list[str]:
+    """The same benchmark rerun on other hosts (``cai_model_update_<host>.json``, committed)."""
+    lines = []
+    for path in _tracked(RESULTS.glob("cai_model_update_*.json")):
+        if path.stem in ("cai_model_update_200ep",):
+            continue
+        lines += model_update(path.name)
+    return lines
+
+
+def scoring_speed_other_hosts() -> list[str]:
+    """``cai_scoring_speed_<host>.json``: the scoring benchmark rerun on other hosts."""
+    lines = []
+    for path in _tracked(RESULTS.glob("cai_scoring_speed_*.json")):
+        lines += scoring_speed(path.name)
+    return lines
 
 
 def variance_head() -> list[str]:
@@ -1691,7 +1709,9 @@ TOPICS = (
             influence_detection_slots,
             figures("influence_detection.png", "influence_detection_seed*/*.png"),
             scoring_speed,
+            scoring_speed_other_hosts,
             model_update,
+            model_update_other_hosts,
             variance_head,
             sampler_speed,
         ),
