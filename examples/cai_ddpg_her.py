@@ -60,6 +60,7 @@ from torchrl_oc.cai.ddpg_her import (
 from torchrl_oc.collectors import check_collector, resolve_collector
 from torchrl_oc.envs import make_env
 from torchrl_oc.utils import ProgressLog, evaluate_goal_policy
+from torchrl_oc.utils.loggers import make_logger
 from torchrl_oc.utils.plot import plot_runs
 from torchrl_oc.utils.run_dir import load_checkpoint, prepare_logdir, save_checkpoint
 
@@ -85,7 +86,8 @@ def main(argv: list[str] | None = None) -> dict:
     if remote:  # the workers hold the weights the policy had when the collector was built
         collector.update_policy_weights_()
     collector.set_seed(cfg.seed + 1000 * run["episodes"])
-    log = ProgressLog(cfg.logdir / "progress.csv", COLUMNS, rows=run["rows"])
+    logger = make_logger(cfg.logger, cfg.logdir, f"{cfg.variant}_seed{cfg.seed}")
+    log = ProgressLog(cfg.logdir / "progress.csv", COLUMNS, rows=run["rows"], logger=logger)
     diagnostics = make_diagnostics(cfg, agent, eval_env)
     if diagnostics is not None:
         calls = ProgressLog(cfg.logdir / "cai_calls.csv", CALL_COLUMNS, rows=run.get("cai_calls"))

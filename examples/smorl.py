@@ -74,6 +74,7 @@ from torchrl_oc.smorl.config import RESUMABLE
 from torchrl_oc.smorl.plot import plot_distance_runs
 from torchrl_oc.utils import ProgressLog
 from torchrl_oc.utils.cli import load_presets
+from torchrl_oc.utils.loggers import make_logger
 from torchrl_oc.utils.run_dir import load_checkpoint, prepare_logdir, save_checkpoint
 
 #: progress.csv's columns, one row per evaluation
@@ -157,9 +158,10 @@ def main(argv: list[str] | None = None) -> dict:
             agent.goal_generator.manual_seed(cfg.seed + 1000 * run["episodes"] + 1)
 
     reseed()
-    log = ProgressLog(cfg.logdir / "progress.csv", COLUMNS, rows=run["rows"])
-    start = time.perf_counter() - run["wall_time_s"]
     name = f"{cfg.representation}_{cfg.policy}_{cfg.n_objects}obj"
+    logger = make_logger(cfg.logger, cfg.logdir, f"{name}_seed{cfg.seed}")
+    log = ProgressLog(cfg.logdir / "progress.csv", COLUMNS, rows=run["rows"], logger=logger)
+    start = time.perf_counter() - run["wall_time_s"]
     bar = tqdm(total=cfg.steps, initial=run["env_steps"], disable=not cfg.progress, desc=name)
     stats: dict = {}
     t_collect = time.perf_counter()

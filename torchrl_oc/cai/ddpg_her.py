@@ -97,7 +97,15 @@ COLUMNS = (
     "wall_time_s",
 )
 # options that may differ between a run and its resumption
-RESUMABLE = {"episodes", "resume", "checkpoint_every", "num_workers", "collector", "progress"}
+RESUMABLE = {
+    "episodes",
+    "resume",
+    "checkpoint_every",
+    "num_workers",
+    "collector",
+    "logger",
+    "progress",
+}
 
 
 @dataclasses.dataclass
@@ -126,6 +134,10 @@ class Config:
     cluster at RAY_ADDRESS, else on a local cluster of --num-workers CPUs; needs
     `pip install torchrl_oc[distributed]`; CAI-act's model is sent to the workers only after a
     training call), auto (local for one env, multi for more); evaluation stays here"""
+    logger: Literal["csv", "tensorboard", "wandb"] = "csv"
+    """where the evaluation rows go besides progress.csv (always written, the resumable record):
+    tensorboard or wandb (offline) mirror each row under logdir/<logger>/ through
+    torchrl.record.loggers"""
     checkpoint_every: int = 100
     """episodes between checkpoints (0: never)"""
     resume: bool = False

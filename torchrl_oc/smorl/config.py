@@ -53,6 +53,7 @@ RESUMABLE = frozenset(
         "checkpoint_every",
         "num_workers",
         "collector",
+        "logger",
         "progress",
         "compile",
         "precision",
@@ -102,6 +103,10 @@ class SMORLConfig:
     """where config.json, progress.csv, progress.png and checkpoint/ go"""
     num_workers: int = 1
     """training envs (--collector auto: each in its own process when > 1)"""
+    logger: Literal["csv", "tensorboard", "wandb"] = "csv"
+    """where the evaluation rows go besides progress.csv (always written, the resumable record):
+    tensorboard or wandb (offline) mirror each row under logdir/<logger>/ through
+    torchrl.record.loggers"""
     collector: Literal["auto", "local", "multi", "ray"] = "auto"
     """who steps the --num-workers training envs (torchrl_oc.collectors.make_collector): local
     (this process), multi (a process each, MultiSyncCollector), ray (a Ray actor each, on the

@@ -22,6 +22,10 @@ class ProgressLog:
 
     Keyword Args:
         rows (list of dict, optional): rows to start from (e.g. from a checkpoint).
+        logger (torchrl.record.loggers.Logger, optional): also write each appended row there,
+            one scalar per numeric column (:func:`~torchrl_oc.utils.loggers.make_logger`).
+        step_column (str, optional): the column that gives the logger's step. Defaults to the
+            first column.
 
     Examples:
         >>> import tempfile
@@ -36,10 +40,22 @@ class ProgressLog:
         [{'episodes': 100.0, 'success_rate': 0.25}]
     """
 
-    def __init__(self, path: Path, columns: Sequence[str], *, rows: list[dict] | None = None):
+    def __init__(
+        self,
+        path: Path,
+        columns: Sequence[str],
+        *,
+        rows: list[dict] | None = None,
+        logger=None,
+        step_column: str | None = None,
+    ):
         self.path = Path(path)
         self.columns = list(columns)
         self.rows: list[dict] = [dict(r) for r in rows] if rows else []
+        self.logger = logger
+        self.step_column = step_column or self.columns[0]
+        if self.step_column not in self.columns:
+            raise ValueError(f"step_column {self.step_column!r} is not one of {self.columns}")
         self._write()
 
     def append(self, row: dict) -> None:
@@ -48,6 +64,12 @@ class ProgressLog:
             raise KeyError(f"Progress row lacks the columns {missing}.")
         self.rows.append({c: row[c] for c in self.columns})
         self._write()
+        if self.logger is not None:
+            step = int(row[self.step_column])
+            for column in self.columns:
+                value = row[column]
+                if column != self.step_column and isinstance(value, (int, float)):
+                    self.logger.log_scalar(column, float(value), step=step)
 
     def _write(self) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
