@@ -63,7 +63,6 @@ def test_trial_reports_each_evaluation_of_a_run(tmp_path):
     assert json.loads((tmp_path / "seed3" / "config.json").read_text())["seed"] == "3"
 
 
-@pytest.mark.slow
 def test_two_seed_sweep_writes_both_runs(cluster, tmp_path):
     results = sweep.main(
         ["cai_ddpg_her", "--seeds", "0-1", "--poll-s", "0.5", "--",
@@ -85,7 +84,6 @@ def test_two_seed_sweep_writes_both_runs(cluster, tmp_path):
     assert sorted((tmp_path / "tune_logs").glob("*.log")) == logs
 
 
-@pytest.mark.slow
 def test_killed_trial_is_retried_with_resume_and_completes(cluster, tmp_path):
     run = tmp_path / "seed0"
     pid_file = tmp_path / "tune_logs" / "seed0.pid"
