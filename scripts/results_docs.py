@@ -1425,9 +1425,11 @@ def _per_seed(values: dict[int, float]) -> str:
 def _iqm(stats: dict, unit: str = "episodes") -> str:
     low, high = stats["iqm_ci"]
     per_seed = dict(zip(stats.get("seeds") or range(len(stats["per_seed"])), stats["per_seed"]))
+    partial = stats.get("n_partial", 0)
+    note = f" ({partial} stopped earlier: their last evaluation)" if partial else ""
     return (
         f"IQM {stats['iqm']:.2f} [{low:.2f}, {high:.2f}] over {stats['n_seeds']} seeds at "
-        f"{float(stats['budget']):,.0f} {unit}; per seed {_per_seed(per_seed)}"
+        f"{float(stats['budget']):,.0f} {unit}{note}; per seed {_per_seed(per_seed)}"
     )
 
 
