@@ -6,8 +6,8 @@ last checkpoint (its networks and normalisers; the buffer is not needed), runs `
 deterministic test episodes on the same seeded envs for every run, and reports the success
 rate, the object moved / lifted rates and a 95 % Wilson interval of the success rate::
 
-    python benchmarks/cai_rl_eval.py ~/torchrl_oc_runs/cai_rl_v7/FetchPickAndPlace/her/seed0 \\
-        ~/torchrl_oc_runs/cai_rl_v7/FetchPickAndPlace/bonus-cheap-m0.25-first8/seed0 \\
+    python benchmarks/cai_rl_eval.py $RUNS/cai_rl_v7/FetchPickAndPlace/her/seed0 \\
+        $RUNS/cai_rl_v7/FetchPickAndPlace/bonus-cheap-m0.25-first8/seed0 \\
         --episodes 200 --output benchmarks/results/cai_rl/FetchPickAndPlace/eval_200.json
 
 The episodes are seeded with ``--seed`` (default 12345, away from the runs' own evaluation

@@ -2,8 +2,8 @@
 
 The runs themselves are long and live outside the repository (checkpoints stay out of git)::
 
-    python examples/cai_ddpg_her.py --variant all --logdir ~/torchrl_oc_runs/cai_rl/FetchPickAndPlace/all/seed0
-    python benchmarks/cai_rl_results.py ~/torchrl_oc_runs/cai_rl
+    python examples/cai_ddpg_her.py --variant all --logdir $RUNS/cai_rl/FetchPickAndPlace/all/seed0
+    python benchmarks/cai_rl_results.py $RUNS/cai_rl
 
 For every run directory found (``<root>/<env>/<variant>/seed<k>/`` with a ``progress.csv``; the
 variant folder may carry a suffix, e.g. ``all-release-config``) this copies ``progress.csv``,

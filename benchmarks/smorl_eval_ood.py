@@ -6,7 +6,7 @@ as one trained on 1). This rebuilds the run's agent from its ``config.json``, lo
 checkpoint's networks and runs :class:`~torchrl_oc.smorl.SubgoalComposer` episodes on each
 ``--eval-n-objects``::
 
-    python benchmarks/smorl_eval_ood.py ~/torchrl_oc_runs/smorl/gt_attention_2obj/seed0 \
+    python benchmarks/smorl_eval_ood.py $RUNS/smorl/gt_attention_2obj/seed0 \
         --eval-n-objects 1 2 3 --episodes 20
 
 Writes ``ood.json`` into the run directory (and prints it): per number of objects the average

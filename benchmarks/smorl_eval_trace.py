@@ -8,7 +8,7 @@ away pucks already placed. This loads a run's checkpoint (as ``benchmarks/smorl_
 does), runs ``--episodes`` composition episodes (the run's evaluation settings, other seeds) and
 records the state at reset and after every attempt (``SubgoalComposer.last_states``)::
 
-    python benchmarks/smorl_eval_trace.py ~/torchrl_oc_runs/smorl/gt_attention_3obj/seed0
+    python benchmarks/smorl_eval_trace.py $RUNS/smorl/gt_attention_3obj/seed0
 
 Writes ``eval_trace.json`` into the run directory (and prints it); with ``--stochastic`` the
 attempts sample the policy's actions instead of taking their mean (the evaluation's

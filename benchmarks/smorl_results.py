@@ -2,11 +2,11 @@
 
 The runs are long and live outside the repository (checkpoints stay out of git)::
 
-    python examples/smorl.py --n-objects 3 --logdir ~/torchrl_oc_runs/smorl/gt_attention_3obj/seed0
-    python benchmarks/smorl_results.py ~/torchrl_oc_runs/smorl [more roots ...]
+    python examples/smorl.py --n-objects 3 --logdir $RUNS/smorl/gt_attention_3obj/seed0
+    python benchmarks/smorl_results.py $RUNS/smorl [more roots ...]
 
 The runs collected before live on in ``benchmarks/results/smorl/``: pass it as a root too
-(``python benchmarks/smorl_results.py benchmarks/results/smorl ~/torchrl_oc_runs/new``) to keep
+(``python benchmarks/smorl_results.py benchmarks/results/smorl $RUNS/new``) to keep
 them in ``summary.json`` on a machine that no longer has their run directories.
 
 Absolute paths in the copied ``command.txt`` / ``config.json`` (``--logdir``, ``--init-from``)

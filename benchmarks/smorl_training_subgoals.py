@@ -6,7 +6,7 @@ and the env reward (eq. 7), so the buffer shows, in collection order, the distan
 object to its goal at the first and the last step of every episode, separately for arm goals
 (reaching) and puck goals (pushing)::
 
-    python benchmarks/smorl_training_subgoals.py ~/torchrl_oc_runs/smorl/gt_attention_3obj/seed0
+    python benchmarks/smorl_training_subgoals.py $RUNS/smorl/gt_attention_3obj/seed0
 
 Writes ``training_subgoals.json`` into the run directory: per block of ``--block`` episodes the
 mean start / final distance and the share solved (final distance < the run's solved
