@@ -58,7 +58,6 @@ import argparse
 import cProfile
 import dataclasses
 import datetime
-import importlib.util
 import json
 import os
 import platform
@@ -134,8 +133,8 @@ class ExampleRun:
     ``sys.path`` from ``code_root``); :meth:`main` runs the example script itself, as
     ``python examples/cai_ddpg_her.py ARGV`` would, in this process so that its phases can be
     timed (the functions it calls are patched where they are defined, before it imports them).
-    Revisions older than the library module kept these pieces in the script; for those (only a
-    ``--baseline-ref``) the script's module is loaded from its file instead.
+    A ``--baseline-ref`` older than the library module (the pieces were then in the script) is
+    refused: such a revision's figures come from its own copy of this script.
     """
 
     def __init__(self, code_root: Path) -> None:
@@ -145,27 +144,21 @@ class ExampleRun:
         import torchrl_oc.utils.plot as plot
         import torchrl_oc.utils.run_dir as run_dir
 
-        if (code_root / "torchrl_oc" / "cai" / "ddpg_her.py").exists():
-            from torchrl_oc.cai import ddpg_her
+        if not (code_root / "torchrl_oc" / "cai" / "ddpg_her.py").exists():
+            sys.exit(
+                f"{code_root} predates torchrl_oc.cai.ddpg_her: to reproduce a measurement of "
+                "such a revision, check it out and run its own benchmarks/cai_rl_episode_cost.py"
+            )
+        from torchrl_oc.cai import ddpg_her
 
-            self.module, self.legacy = ddpg_her, None
-            self.owners = {"evaluate_goal_policy": utils, "plot_runs": plot}
-            self.owners["save_checkpoint"] = run_dir
-        else:  # an old revision: everything in the script
-            spec = importlib.util.spec_from_file_location("cai_ddpg_her", self.script)
-            legacy = importlib.util.module_from_spec(spec)
-            sys.modules["cai_ddpg_her"] = legacy  # dataclasses look the module up
-            spec.loader.exec_module(legacy)
-            self.module = self.legacy = legacy
-            self.owners = dict.fromkeys(("evaluate_goal_policy", "plot_runs", "save_checkpoint"))
-            self.owners = {name: legacy for name in self.owners}
+        self.module = ddpg_her
+        self.owners = {"evaluate_goal_policy": utils, "plot_runs": plot}
+        self.owners["save_checkpoint"] = run_dir
         self.Agent = self.module.Agent
         self.parse_config = self.module.parse_config
         self.make_env = self.module.make_env
 
     def main(self, argv: list[str]) -> dict:
-        if self.legacy is not None:
-            return self.legacy.main(argv)
         saved = sys.argv
         sys.argv = [str(self.script), *argv]
         try:

@@ -20,6 +20,7 @@ import argparse
 import json
 import math
 import sys
+from functools import partial
 from pathlib import Path
 
 import torch
@@ -28,23 +29,10 @@ from torchrl_oc.cai import ddpg_her as example
 from torchrl_oc.envs import make_env
 from torchrl_oc.utils import evaluate_goal_policy
 from torchrl_oc.utils.host import host_info
-from torchrl_oc.utils.run_dir import saved_config_argv
+from torchrl_oc.utils.run_dir import portable_path, saved_config_argv
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def portable(path: str | Path) -> str:
-    """A run folder as ``$RUNS/<root>/<env>/<variant>/seed<k>`` (no machine paths in results).
-
-    Examples:
-        >>> portable("/home/me/torchrl_oc_runs/cai_rl_v7/FetchPickAndPlace/her/seed0")
-        '$RUNS/cai_rl_v7/FetchPickAndPlace/her/seed0'
-    """
-    path = Path(path).resolve()
-    try:
-        return str(path.relative_to(ROOT))
-    except ValueError:
-        return "$RUNS/" + "/".join(path.parts[-4:])
+portable = partial(portable_path, root=ROOT, keep=4)
 
 
 def wilson(successes: float, n: int, z: float = 1.96) -> list[float]:

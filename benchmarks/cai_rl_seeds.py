@@ -18,26 +18,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
+from functools import partial
 from pathlib import Path
 
+from torchrl_oc.utils.run_dir import portable_path
+
 ROOT = Path(__file__).resolve().parents[1]
+portable = partial(portable_path, root=ROOT, keep=2)
 OUT = ROOT / "benchmarks" / "results" / "cai_rl" / "FetchPickAndPlace"
-
-
-def portable(path: Path) -> str:
-    """``path`` relative to the repository, or under ``$RUNS`` (no machine paths in files)."""
-    path = Path(path).resolve()
-    try:
-        return str(path.relative_to(ROOT))
-    except ValueError:
-        runs = os.environ.get("RUNS")
-        if runs:
-            try:
-                return "$RUNS/" + str(path.relative_to(Path(runs).resolve()))
-            except ValueError:
-                pass
-        return "$RUNS/" + "/".join(path.parts[-2:])
 
 
 def plot(curves: dict[str, dict], path: Path, title: str) -> None:

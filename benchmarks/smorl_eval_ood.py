@@ -26,31 +26,9 @@ from pathlib import Path
 
 import torch
 
-from torchrl_oc.smorl import SMORLAgent, SMORLConfig, SMORLEvaluator, parse_config, pretrain_data
+from torchrl_oc.smorl import SMORLEvaluator
+from torchrl_oc.smorl.saved_run import load_run_agent
 from torchrl_oc.utils.host import host_info
-from torchrl_oc.utils.run_dir import saved_config_argv
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def load_config(run_dir: Path) -> SMORLConfig:
-    saved = json.loads((run_dir / "config.json").read_text())
-    # a run older than the env's rim fix (2026-12-21) is evaluated on the env it trained on
-    saved.setdefault("rim_clamp", "False")
-    # and a run older than --precision in the precision it ran in
-    saved.setdefault("precision", "bf16" if saved.get("bf16") == "True" else "fp32")
-    return parse_config(saved_config_argv(SMORLConfig, saved))
-
-
-def load_agent(run_dir: Path) -> tuple[SMORLConfig, SMORLAgent, dict]:
-    """The run's config, its agent with the checkpoint's networks, and the checkpoint."""
-    cfg = load_config(run_dir)
-    if cfg.policy != "attention":
-        sys.exit("Only attention policies are evaluated by composition.")
-    state = torch.load(run_dir / "checkpoint" / "state.pt", weights_only=False)
-    agent = SMORLAgent(cfg, pretrain_data(cfg))
-    agent.loss.load_state_dict(state["agent"]["loss"])
-    return cfg, agent, state
 
 
 def main() -> None:
@@ -65,7 +43,7 @@ def main() -> None:
     )
     args = parser.parse_args()
     torch.set_num_threads(1)
-    cfg, agent, state = load_agent(args.run_dir)
+    cfg, agent, state = load_run_agent(args.run_dir)
     results = {}
     for n in args.eval_n_objects:
         eval_cfg = dataclasses.replace(

@@ -4,8 +4,7 @@ The evaluation by composition (:class:`~torchrl_oc.smorl.SubgoalComposer`) gives
 few H-step attempts in turn; its metric is the pucks' mean final distance against the passive
 policy's. A policy that solves its training sub-goals can still score poorly there, either
 because its attempts move the goal puck only part of the way or because later attempts push
-away pucks already placed. This loads a run's checkpoint (as ``benchmarks/smorl_eval_ood.py``
-does), runs ``--episodes`` composition episodes (the run's evaluation settings, other seeds) and
+away pucks already placed. This loads a run's checkpoint (:func:`torchrl_oc.smorl.saved_run.load_run_agent`), runs ``--episodes`` composition episodes (the run's evaluation settings, other seeds) and
 records the state at reset and after every attempt (``SubgoalComposer.last_states``)::
 
     python benchmarks/smorl_eval_trace.py $RUNS/smorl/gt_attention_3obj/seed0
@@ -39,140 +38,19 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import importlib.util
 import json
 import sys
 from pathlib import Path
+from statistics import fmean
 
 import torch
 from torchrl.envs import ExplorationType
 
-from torchrl_oc.envs._rearrange_scene import PUCK_RADIUS, TABLE_CENTER
 from torchrl_oc.smorl import SMORLEvaluator
+from torchrl_oc.smorl.attempts import at_rim, attempt_stats, common_point, summarize
 from torchrl_oc.smorl.config import horizon
+from torchrl_oc.smorl.saved_run import load_run_agent
 from torchrl_oc.utils.host import host_info
-
-ROOT = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location(
-    "smorl_eval_ood", ROOT / "benchmarks" / "smorl_eval_ood.py"
-)
-ood = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(ood)
-_spec = importlib.util.spec_from_file_location(
-    "smorl_training_subgoals", ROOT / "benchmarks" / "smorl_training_subgoals.py"
-)
-subgoals = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(subgoals)
-
-
-def attempt_stats(trace, states, prevs, threshold: float, sim) -> list[dict]:
-    """One row per attempt (skipped visits left out) from a composer episode in ``sim``.
-
-    Sub-goal k < N is puck k; with the authors' protocol sub-goal N is the arm (its start
-    pose), whose rows have ``goal`` ``"arm"`` and no goal-puck figures. ``solved_others``: each
-    other puck that was solved when the attempt began, with its distance to its goal, how far
-    the attempt moved it and its speed (m/s) when the attempt ended: a knocked-off puck that
-    moved and still moves was pushed; one that barely moved drifted out of the threshold.
-    """
-    hand_low = torch.as_tensor(sim.hand_low[:2], dtype=torch.float32)
-    hand_high = torch.as_tensor(sim.hand_high[:2], dtype=torch.float32)
-    rows = []
-    for i, (goal, steps, skipped) in enumerate(trace):
-        if skipped:
-            continue
-        before = states[i]["object_distance"].float()
-        after = states[i + 1]["object_distance"].float()
-        n = before.shape[0]
-        pos_before = states[i]["objects", "position"].float()
-        pos_after = states[i + 1]["objects", "position"].float()
-        speed = (pos_after - prevs[i]["objects", "position"].float()).norm(dim=-1) / sim.dt
-        moved_all = (pos_after - pos_before).norm(dim=-1)
-        arm = states[i + 1]["slots", "where"][0, :2]
-        others = torch.ones(n, dtype=torch.bool)
-        is_arm = goal >= n
-        if not is_arm:
-            others[goal] = False
-        knocked = (before < threshold) & (after >= threshold) & others
-        at_edge = ((arm - hand_low).abs() < 5e-3) | ((arm - hand_high).abs() < 5e-3)
-        solved_others = [
-            {
-                "puck": k,
-                "distance": round(after[k].item(), 4),
-                "moved": round(moved_all[k].item(), 4),
-                "speed": round(speed[k].item(), 4),
-                "knocked_off": bool(knocked[k]),
-            }
-            for k in range(n)
-            if others[k] and before[k] < threshold
-        ]
-        row = {
-            "order": len(rows),
-            "goal": "arm" if is_arm else int(goal),
-            "steps": steps,
-            "arm_at_edge": bool(at_edge.any()),
-            "others_change": (after - before)[others].mean().item() if others.any() else 0.0,
-            "knocked_off": bool(knocked.any()),
-            "solved_others": solved_others,
-            "arm_end": [round(v, 4) for v in arm.tolist()],
-        }
-        if not is_arm:
-            row.update(
-                goal_before=before[goal].item(),
-                goal_after=after[goal].item(),
-                goal_solved=bool(after[goal] < threshold),
-                stalled=bool(moved_all[goal] < 5e-3),
-            )
-        rows.append(row)
-    return rows
-
-
-def at_rim(pucks: torch.Tensor, sim) -> torch.Tensor:
-    """``[N]`` bool: pucks within 1 cm of ``sim``'s rims (centre within radius + 1 cm of one)."""
-    center = torch.as_tensor(TABLE_CENTER, dtype=torch.float32)
-    half = torch.as_tensor(sim.rim_range, dtype=torch.float32)
-    gap = half - (pucks[..., :2] - center).abs() - PUCK_RADIUS
-    return (gap < 0.01).any(-1)
-
-
-def mean(values) -> float | None:
-    values = list(values)
-    return sum(values) / len(values) if values else None
-
-
-def summarize(rows: list[dict], threshold: float) -> dict:
-    """Shares and means over attempt rows; ``knocked_off_pucks`` tells pushes from drift."""
-    puck_rows = [r for r in rows if r["goal"] != "arm"]
-    solved = [p for r in rows for p in r["solved_others"]]
-    knocked = [p for p in solved if p["knocked_off"]]
-    kept = [p for p in solved if not p["knocked_off"]]
-    return {
-        "attempts": len(rows),
-        "arm_attempts": len(rows) - len(puck_rows),
-        "goal_before": mean(r["goal_before"] for r in puck_rows),
-        "goal_after": mean(r["goal_after"] for r in puck_rows),
-        "goal_solved": mean(float(r["goal_solved"]) for r in puck_rows),
-        "stalled": mean(float(r["stalled"]) for r in puck_rows),
-        "arm_at_edge": mean(float(r["arm_at_edge"]) for r in rows),
-        "others_change": mean(r["others_change"] for r in rows),
-        "knocked_off": mean(float(r["knocked_off"]) for r in rows),
-        "solved_others": len(solved),
-        "knocked_off_pucks": {
-            "count": len(knocked),
-            "distance": mean(p["distance"] for p in knocked),
-            "moved": mean(p["moved"] for p in knocked),
-            "speed": mean(p["speed"] for p in knocked),
-            # moved under 1 cm in the attempt: it sat at the threshold's edge and drifted out
-            "drifted": mean(float(p["moved"] < 0.01) for p in knocked),
-            # ended beyond twice the threshold: pushed well away
-            "pushed_away": mean(float(p["distance"] >= 2 * threshold) for p in knocked),
-        },
-        "kept_pucks": {
-            "count": len(kept),
-            "distance": mean(p["distance"] for p in kept),
-            "moved": mean(p["moved"] for p in kept),
-            "speed": mean(p["speed"] for p in kept),
-        },
-    }
 
 
 def main() -> None:
@@ -195,7 +73,7 @@ def main() -> None:
     )
     args = parser.parse_args()
     torch.set_num_threads(1)
-    cfg, agent, state = ood.load_agent(args.run_dir)
+    cfg, agent, state = load_run_agent(args.run_dir)
     if cfg.representation != "gt":
         sys.exit("The per-puck attribution needs ground-truth slots (sub-goal k = puck k).")
     if args.eval_protocol != "run":
@@ -233,10 +111,10 @@ def main() -> None:
         "actions": "sampled" if args.stochastic else "deterministic (the mean)",
         "horizon": horizon(cfg),
         "solved_threshold": cfg.solved_threshold,
-        "ratio_to_passive": mean(final_d) / mean(initial_d),
-        "pucks_solved_at_some_point": mean(ever),
-        "pucks_solved_at_end": mean(final),
-        "pucks_at_rim_at_end": mean(rim),
+        "ratio_to_passive": fmean(final_d) / fmean(initial_d),
+        "pucks_solved_at_some_point": fmean(ever),
+        "pucks_solved_at_end": fmean(final),
+        "pucks_at_rim_at_end": fmean(rim),
         "eval_protocol": cfg.eval_protocol,
         "attempts": summarize(rows, cfg.solved_threshold),
         "attempts_by_order": {
@@ -246,7 +124,7 @@ def main() -> None:
             str(k): summarize([r for r in rows if r["goal"] == k], cfg.solved_threshold)
             for k in [*range(cfg.n_objects), "arm"]
         },
-        "most_common_arm_end": subgoals.common_point(torch.tensor([r["arm_end"] for r in rows]))
+        "most_common_arm_end": common_point(torch.tensor([r["arm_end"] for r in rows]))
         if rows
         else None,
     }

@@ -38,6 +38,7 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_oc.envs._rearrange_scene import TABLE_CENTER, TABLE_HALF_EXTENT
+from torchrl_oc.smorl.attempts import common_point
 from torchrl_oc.smorl.config import WORKSPACES
 from torchrl_oc.utils.host import host_info
 
@@ -61,29 +62,6 @@ def arm_test(config: dict):
     robot = torch.tensor(rgba[:3], dtype=torch.float32)
     alpha = float(config["alpha"])
     return lambda what: (what.float() - robot).norm(dim=-1) < alpha
-
-
-def common_point(xy: torch.Tensor, cell: float = 0.02) -> dict | None:
-    """The ``cell``-sized square holding most of the points ``xy [n, 2]``: its mean and share.
-
-    A collapsed policy leaves the gripper at one point whatever its goal; one that pursues its
-    goals ends all over the table.
-
-    Examples:
-        >>> common_point(torch.tensor([[1.0, 0.5], [1.001, 0.5], [1.3, 0.8]]))
-        {'cell': 0.02, 'xy': [1.0005, 0.5], 'share': 0.6667}
-    """
-    if xy.shape[0] == 0:
-        return None
-    cells, which, counts = torch.unique(
-        torch.round(xy / cell).long(), dim=0, return_inverse=True, return_counts=True
-    )
-    mode = which == counts.argmax()
-    return {
-        "cell": cell,
-        "xy": [round(v, 4) for v in xy[mode].mean(0).tolist()],
-        "share": round(float(mode.float().mean()), 4),
-    }
 
 
 def main() -> None:

@@ -26,7 +26,6 @@ Writes ``benchmarks/results/smorl_update_bf16.json``.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import os
 from functools import partial
@@ -35,15 +34,15 @@ from pathlib import Path
 import torch
 
 from torchrl_oc.smorl import SMORLAgent, parse_config, pretrain_data
+from torchrl_oc.smorl.update_profiling import (
+    compare_loss_gradients,
+    fill_replay_buffer,
+    ms_per_call,
+    write_update_results,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results" / "smorl_update_bf16.json"
-_spec = importlib.util.spec_from_file_location(
-    "smorl_update_compile", ROOT / "benchmarks" / "smorl_update_compile.py"
-)
-compile_bench = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(compile_bench)
-speed = compile_bench.speed
 
 
 def main() -> None:
@@ -62,7 +61,7 @@ def main() -> None:
     argv += [] if args.eager else ["--compile"]
     cfg = parse_config([*argv, "--batch-size", str(args.batch_sizes[0]), "--precision", "fp32"])
     fp32 = SMORLAgent(cfg, pretrain_data(cfg))
-    speed.fill(fp32, cfg, args.fill_steps)
+    fill_replay_buffer(fp32, cfg, args.fill_steps)
     cfg_bf16 = parse_config(
         [*argv, "--batch-size", str(args.batch_sizes[0]), "--precision", "bf16"]
     )
@@ -76,11 +75,11 @@ def main() -> None:
         row = {"batch_size": batch_size, "compiled": not args.eager}
         bf16.loss.load_state_dict(fp32.loss.state_dict())  # the same parameters
         pairs = ((fp32, fp32._loss_terms), (bf16, bf16._loss_terms))
-        row.update(compile_bench.numerics(*pairs, args.checks))
+        row.update(compare_loss_gradients(*pairs, args.checks))
         rounds = []
         for _ in range(args.rounds):
-            fp32_ms = speed.timed(partial(fp32.update, 1), args.repeats)
-            bf16_ms = speed.timed(partial(bf16.update, 1), args.repeats)
+            fp32_ms = ms_per_call(partial(fp32.update, 1), args.repeats)
+            bf16_ms = ms_per_call(partial(bf16.update, 1), args.repeats)
             rounds.append(
                 {
                     "fp32_update_ms": round(fp32_ms, 2),
@@ -95,7 +94,7 @@ def main() -> None:
         )
         print(json.dumps(row), flush=True)
         results.append(row)
-    speed.write_results(
+    write_update_results(
         args.output,
         "smorl_update_bf16.py",
         args.n_objects,

@@ -27,7 +27,6 @@ Writes ``benchmarks/results/smorl_update_speed_compile.json``.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import os
 import time
@@ -37,46 +36,15 @@ from pathlib import Path
 import torch
 
 from torchrl_oc.smorl import SMORLAgent, parse_config, pretrain_data
+from torchrl_oc.smorl.update_profiling import (
+    compare_loss_gradients,
+    fill_replay_buffer,
+    ms_per_call,
+    write_update_results,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results" / "smorl_update_speed_compile.json"
-_spec = importlib.util.spec_from_file_location(
-    "smorl_update_speed", ROOT / "benchmarks" / "smorl_update_speed.py"
-)
-speed = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(speed)
-
-
-def grads(agent, fn, batch, seed: int) -> tuple[torch.Tensor, list[torch.Tensor]]:
-    """Loss terms and parameter gradients of ``fn`` on ``batch``, the actor's noise seeded."""
-    agent.optimizer.zero_grad(set_to_none=True)
-    torch.manual_seed(seed)
-    loss, terms = fn(batch)
-    loss.backward()
-    out = [p.grad.clone() for p in agent.loss.parameters() if p.grad is not None]
-    agent.optimizer.zero_grad(set_to_none=True)
-    return terms, out
-
-
-def numerics(reference, other, checks: int) -> dict:
-    """``other`` against ``reference`` on ``checks`` batches of the reference's buffer; each is
-    an ``(agent, loss_fn)`` pair (the same agent twice for eager against compiled)."""
-    worst_abs, worst_rel, worst_term = 0.0, 0.0, 0.0
-    for i in range(checks):
-        batch = reference[0].rb.sample()
-        t_e, g_e = grads(*reference, batch, seed=i)
-        t_c, g_c = grads(*other, batch, seed=i)
-        worst_term = max(worst_term, ((t_e - t_c).abs() / t_e.abs().clamp_min(1e-6)).max().item())
-        flat_e = torch.cat([g.flatten() for g in g_e])
-        flat_c = torch.cat([g.flatten() for g in g_c])
-        worst_abs = max(worst_abs, (flat_e - flat_c).abs().max().item())
-        worst_rel = max(worst_rel, ((flat_e - flat_c).norm() / flat_e.norm()).item())
-    return {
-        "checks": checks,
-        "max_rel_diff_loss_terms": worst_term,
-        "max_abs_diff_grad": worst_abs,
-        "max_rel_diff_grad_norm": worst_rel,
-    }
 
 
 def update_with(agent, fn) -> None:
@@ -102,18 +70,20 @@ def main() -> None:
         argv = ["--policy", policy, "--n-objects", str(args.n_objects), "--pretrain-steps", "500"]
         cfg = parse_config([*argv, "--batch-size", str(args.batch_size), "--compile"])
         agent = SMORLAgent(cfg, pretrain_data(cfg))
-        speed.fill(agent, cfg, args.fill_steps)
+        fill_replay_buffer(agent, cfg, args.fill_steps)
         compiled_fn = agent._loss_terms
         t0 = time.perf_counter()
         for _ in range(3):
             update_with(agent, compiled_fn)
         compile_s = time.perf_counter() - t0
         row = {"policy": policy, "batch_size": args.batch_size, "compile_s": round(compile_s, 1)}
-        row.update(numerics((agent, agent.loss_terms), (agent, compiled_fn), args.checks))
+        row.update(
+            compare_loss_gradients((agent, agent.loss_terms), (agent, compiled_fn), args.checks)
+        )
         rounds = []
         for _ in range(args.rounds):
-            eager = speed.timed(partial(update_with, agent, agent.loss_terms), args.repeats)
-            compiled = speed.timed(partial(update_with, agent, compiled_fn), args.repeats)
+            eager = ms_per_call(partial(update_with, agent, agent.loss_terms), args.repeats)
+            compiled = ms_per_call(partial(update_with, agent, compiled_fn), args.repeats)
             rounds.append(
                 {
                     "eager_update_ms": round(eager, 2),
@@ -130,7 +100,7 @@ def main() -> None:
         )
         print(json.dumps(row), flush=True)
         results.append(row)
-    speed.write_results(
+    write_update_results(
         args.output,
         "smorl_update_compile.py",
         args.n_objects,

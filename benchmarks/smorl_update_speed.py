@@ -20,51 +20,20 @@ import argparse
 import functools
 import json
 import os
-import platform
-import sys
 import time
 from pathlib import Path
 
 import torch
 
-from torchrl_oc.smorl import SMORLAgent, parse_config, pretrain_data, train_env_factory
-from torchrl_oc.smorl.config import episode_steps
-from torchrl_oc.utils.host import host_info
+from torchrl_oc.smorl import SMORLAgent, parse_config, pretrain_data
+from torchrl_oc.smorl.update_profiling import (
+    fill_replay_buffer,
+    ms_per_call,
+    write_update_results,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results" / "smorl_update_speed.json"
-
-
-def fill(agent, cfg, steps: int) -> None:
-    env = train_env_factory(cfg, agent)()
-    env.set_seed(cfg.seed)
-    n = episode_steps(cfg)
-    with torch.no_grad():
-        for _ in range(max(1, steps // n)):
-            agent.rb.extend(env.rollout(n, agent.actor))
-    env.close()
-
-
-def timed(fn, repeats: int) -> float:
-    t0 = time.perf_counter()
-    for _ in range(repeats):
-        fn()
-    return (time.perf_counter() - t0) / repeats * 1e3
-
-
-def write_results(path: Path, script: str, n_objects: int, results: list, note: str) -> None:
-    """Write a benchmark's rows with the command, machine, torch version and ``note``."""
-    out = {
-        "command": f"python benchmarks/{script} " + " ".join(sys.argv[1:]),
-        "host": host_info(),
-        "machine": {"cpu_count": os.cpu_count(), "threads": 1, "python": platform.python_version()},
-        "torch": torch.__version__,
-        "n_objects": n_objects,
-        "note": note,
-        "results": results,
-    }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(out, indent=1) + "\n")
 
 
 def main() -> None:
@@ -83,15 +52,15 @@ def main() -> None:
         cfg = parse_config([*base, "--batch-size", str(args.batch_sizes[0])])
         agent = SMORLAgent(cfg, pretrain_data(cfg))
         t0 = time.perf_counter()
-        fill(agent, cfg, args.fill_steps)
+        fill_replay_buffer(agent, cfg, args.fill_steps)
         fill_s = time.perf_counter() - t0
         n_params = sum(p.numel() for p in agent.loss.parameters())
         for batch in args.batch_sizes:
             agent.rb._batch_size = batch
             agent.update(3)  # warm-up
             load = os.getloadavg()[0]
-            update_ms = timed(functools.partial(agent.update, 1), args.repeats)
-            sample_ms = timed(agent.rb.sample, args.repeats)
+            update_ms = ms_per_call(functools.partial(agent.update, 1), args.repeats)
+            sample_ms = ms_per_call(agent.rb.sample, args.repeats)
             row = {
                 "policy": policy,
                 "batch_size": batch,
@@ -103,7 +72,7 @@ def main() -> None:
             }
             print(json.dumps(row), flush=True)
             results.append(row)
-    write_results(
+    write_update_results(
         args.output,
         "smorl_update_speed.py",
         args.n_objects,

@@ -4,7 +4,6 @@ and the pieces of torchrl_oc.smorl it composes (config, agent, envs, evaluation)
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import json
 import os
 import re
@@ -21,9 +20,12 @@ from torchrl_oc.smorl import (
     SMORLAgent,
     SMORLEvaluator,
     UniformGoalBox,
+    attempt_stats,
     init_networks,
+    load_run_agent,
     make_flat_env,
     pretrain_data,
+    summarize,
     train_env_factory,
 )
 from torchrl_oc.smorl import parse_config as parse_smorl_config
@@ -34,11 +36,6 @@ from torchrl_oc.utils.cli import load_presets
 _ROOT = Path(__file__).resolve().parents[2]
 EXAMPLE = _ROOT / "examples" / "smorl.py"
 PRESETS = load_presets(_ROOT / "examples" / "presets" / "smorl")
-_tspec = importlib.util.spec_from_file_location(
-    "smorl_eval_trace", _ROOT / "benchmarks" / "smorl_eval_trace.py"
-)
-trace_bench = importlib.util.module_from_spec(_tspec)
-_tspec.loader.exec_module(trace_bench)
 
 
 def parse_config(argv):
@@ -120,6 +117,15 @@ def test_smoke_run_of_each_mode(extra, tmp_path):
     for name in ("progress.png", "config.json", "command.txt", "summary.json"):
         assert (logdir / name).exists()
     assert (logdir / "checkpoint" / "state.pt").exists()
+    # the saved run loads back for evaluation: its config and the checkpoint's networks
+    trained = torch.load(logdir / "checkpoint" / "state.pt", weights_only=False)["agent"]["loss"]
+    cfg, agent, _ = load_run_agent(logdir, policy=None)
+    assert cfg == parse_config([*SMALL, *extra, "--steps", "80", "--logdir", str(logdir)])
+    for key, value in agent.loss.state_dict().items():
+        torch.testing.assert_close(value, trained[key], rtol=0, atol=0, msg=key)
+    if cfg.policy != "attention":
+        with pytest.raises(ValueError, match="needs 'attention'"):
+            load_run_agent(logdir)
 
 
 def test_chain_subgoals_default_is_one_composition():
@@ -317,14 +323,14 @@ def test_eval_trace_tells_knocked_off_pucks_from_drift():
     prev = _trace_state([0.1, 0.051, 0.04], [[1.25, 0.6], [1.3, 0.802], [1.43, 0.9]])
     after = _trace_state([0.1, 0.051, 0.05], [[1.3, 0.6], [1.3, 0.802], [1.44, 0.9]])
     trace = [(0, 20, False), (1, 0, True)]
-    rows = trace_bench.attempt_stats(trace, [before, after, after], [prev, after], 0.05, sim)
+    rows = attempt_stats(trace, [before, after, after], [prev, after], 0.05, sim)
     assert len(rows) == 1 and rows[0]["goal"] == 0 and rows[0]["knocked_off"]
     knocked = {p["puck"]: p for p in rows[0]["solved_others"]}
     assert set(knocked) == {1, 2} and all(p["knocked_off"] for p in knocked.values())
-    summary = trace_bench.summarize(rows, 0.05)["knocked_off_pucks"]
+    summary = summarize(rows, 0.05)["knocked_off_pucks"]
     assert summary["count"] == 2 and summary["drifted"] == 0.5 and summary["pushed_away"] == 0
     assert knocked[1]["speed"] == 0 and knocked[2]["speed"] == pytest.approx(0.01 / sim.dt, 1e-3)
-    arm = trace_bench.attempt_stats([(3, 20, False)], [before, after], [prev], 0.05, sim)
+    arm = attempt_stats([(3, 20, False)], [before, after], [prev], 0.05, sim)
     assert arm[0]["goal"] == "arm" and "goal_solved" not in arm[0]  # the authors' arm sub-goal
     env.close()
 

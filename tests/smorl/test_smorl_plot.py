@@ -6,7 +6,8 @@ import json
 
 import pytest
 
-from torchrl_oc.smorl.plot import plot_distance_runs, run_label
+from torchrl_oc.smorl.multi_seed import summarize_groups
+from torchrl_oc.smorl.plot import plot_distance_runs, plot_seed_groups, run_label
 from torchrl_oc.utils import ProgressLog
 
 
@@ -49,19 +50,12 @@ def test_labels_and_seed_bands(tmp_path, monkeypatch):
 
 
 def test_seeds_benchmark_aggregates_each_group(tmp_path):
-    """benchmarks/smorl_seeds.py: per-seed final ratio, IQM and its interval per run group."""
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[2] / "benchmarks" / "smorl_seeds.py"
-    spec = importlib.util.spec_from_file_location("smorl_seeds", path)
-    seeds = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(seeds)
+    """summarize_groups (benchmarks/smorl_seeds.py): per-seed final ratio, IQM and its interval per run group."""
     for k, final in enumerate([0.10, 0.125, 0.15, 0.2]):
         _run(tmp_path / "gt_attention_3obj" / f"seed{k}", [0.2, final], k)
     _run(tmp_path / "gt_flat_3obj" / "seed0", [0.25, 0.25], 0)
     groups = [tmp_path / "gt_attention_3obj", tmp_path / "gt_flat_3obj"]
-    stats = seeds.collect(groups)
+    stats = summarize_groups(groups)
     (key,) = stats["gt_attention_3obj"]["at"]  # no config.json steps: the last env steps
     attention, flat = stats["gt_attention_3obj"]["at"][key], stats["gt_flat_3obj"]["at"][key]
     assert key == "200" and attention["per_seed"] == pytest.approx([0.4, 0.5, 0.6, 0.8])
@@ -71,7 +65,7 @@ def test_seeds_benchmark_aggregates_each_group(tmp_path):
     low, high = attention["iqm_ci"]
     assert 0.4 <= low <= attention["iqm"] <= high <= 0.8
     assert flat["per_seed"] == [1.0] and flat["iqm_ci"] == [1.0, 1.0]
-    seeds.plot(groups, stats, tmp_path / "seeds.png")
+    plot_seed_groups(groups, stats, tmp_path / "seeds.png")
     assert (tmp_path / "seeds.png").stat().st_size > 0
-    with pytest.raises(SystemExit, match="no seed"):
-        seeds.collect([tmp_path / "empty"])
+    with pytest.raises(FileNotFoundError, match="no seed"):
+        summarize_groups([tmp_path / "empty"])

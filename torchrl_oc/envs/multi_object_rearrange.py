@@ -151,9 +151,10 @@ class MultiObjectRearrangeEnv(EnvBase):
             ``"random"``: uniform in the gripper's box (``hand_range``), the pucks'
             starts at least 8 cm from it (in ``"push"`` mode the gripper is resampled until it
             is clear of the fixed starts). The arm is driven there (300 physics substeps) with
-            the pucks off the table: a reset took ~21 ms instead of ~1.1 ms here, about eight
-            env steps (``benchmarks/results/multi_object_rearrange_reset.json``). For training goal-conditioned policies that must also act from where an
-            earlier sub-goal left the arm (SMORL's evaluation by composition).
+            the pucks off the table, so a reset costs about eight env steps
+            (``benchmarks/results/multi_object_rearrange_reset.json``). For training
+            goal-conditioned policies that must also act from where an earlier sub-goal left
+            the arm (SMORL's evaluation by composition).
         hand_range: half extents (x, y) in metres of the gripper's box around the table
             centre (1.30, 0.75). Default ``(0.20, 0.30)``: x 1.10-1.50, y 0.45-1.05, 5 cm
             inside the table edges, so that the gripper cannot get behind a puck pushed
@@ -171,7 +172,7 @@ class MultiObjectRearrangeEnv(EnvBase):
             a puck pressed against a rim went through it in 1.3-2.3 % of the steps of
             saturated random actions when the gripper's box reaches the rims (0.1 % with the
             default workspace; ``benchmarks/results/multi_object_rearrange_rims.json``).
-            ``False`` gives the dynamics of the runs before 2026-12-21.
+            ``False``: no clamp (pucks can be pressed through a rim).
         chain_episodes: episodes that share one physical reset, >= 1 (default 1: every reset
             restores the start pose). With ``k > 1`` a reset that follows a truncated episode
             keeps the arm and the pucks where that episode left them (velocities included) and

@@ -11,7 +11,7 @@ from matplotlib.figure import Figure
 
 from torchrl_oc.utils.progress import ProgressLog
 
-__all__ = ["plot_distance_runs", "run_label"]
+__all__ = ["plot_distance_runs", "plot_seed_groups", "run_label"]
 
 
 def run_label(run_dir: Path) -> str:
@@ -118,3 +118,48 @@ def plot_distance_runs(
     Path(output).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(output, dpi=110, bbox_inches="tight")
     return drawn
+
+
+def plot_seed_groups(groups: list[Path], stats: dict, output: Path) -> None:
+    """Left: each group's per-seed values (labelled by seed) and IQM with its interval; right:
+    every seed's final distance / passive over training, labelled by preset and seed.
+    ``stats`` is :func:`torchrl_oc.smorl.multi_seed.summarize_groups` of ``groups``."""
+    from torchrl_oc.smorl.multi_seed import ratio_curve, seed_runs
+
+    fig = Figure(figsize=(12, 4.8))
+    left, right = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1, 1.4]})
+    names = list(stats)
+    for i, name in enumerate(names):
+        ((budget, s),) = stats[name]["at"].items()
+        seeds = [f"seed{entry['seed']}" for entry in stats[name]["seeds"]]
+        jitter = np.linspace(-0.15, 0.15, len(seeds)) if len(seeds) > 1 else [0]
+        for dx, value, seed in zip(jitter, s["per_seed"], seeds):
+            left.scatter(i + dx, value, s=18, color="grey", zorder=3)
+            left.annotate(
+                seed, (i + dx, value), fontsize=6, xytext=(3, 2), textcoords="offset points"
+            )
+        low, high = s["iqm_ci"]
+        left.errorbar(
+            i, s["iqm"], yerr=[[s["iqm"] - low], [high - s["iqm"]]], fmt="D", color="C0",
+            capsize=4, label="IQM, 95 % bootstrap CI" if i == 0 else None,
+        )  # fmt: skip
+    left.axhline(1.0, color="k", linestyle="--", linewidth=1, label="passive policy")
+    labels = [
+        f"{n}\n({len(stats[n]['seeds'])} seed(s), {int(next(iter(stats[n]['at']))):,} steps)"
+        for n in names
+    ]
+    left.set_xticks(range(len(names)), labels,
+                    rotation=20, ha="right", fontsize=6)  # fmt: skip
+    left.set(ylabel="final distance / passive", title="at each group's budget, per seed")
+    left.legend(fontsize=7)
+    left.grid(alpha=0.3)
+    for group in groups:
+        for run in seed_runs(group):
+            steps, ratios = ratio_curve(run)
+            right.plot(steps, ratios, marker=".", linewidth=1, label=run_label(run))
+    right.axhline(1.0, color="k", linestyle="--", linewidth=1)
+    right.set(xlabel="env steps", ylabel="final distance / passive", title="evaluations")
+    right.legend(fontsize=6)
+    right.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(output, dpi=110, bbox_inches="tight")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import shutil
 import sys
 from collections.abc import Collection, Mapping
@@ -24,6 +25,7 @@ __all__ = [
     "atomic_save",
     "load_checkpoint",
     "parse_dataclass",
+    "portable_path",
     "prepare_logdir",
     "saved_config_argv",
     "save_checkpoint",
@@ -174,3 +176,31 @@ def load_checkpoint(path: Path, buffers: Mapping[str, Any]) -> dict:
         rb.loads(path / name)
     torch.set_rng_state(state["torch_rng"])
     return state
+
+
+def portable_path(path: str | Path, root: str | Path | None = None, keep: int = 2) -> str:
+    """How a committed results file names ``path``, without this machine's folders.
+
+    Relative to ``root`` (the repository) when it is inside it; else relative to ``$RUNS``
+    (the environment variable naming the run root) as ``$RUNS/...`` when it is inside that; else
+    ``$RUNS/`` followed by its last ``keep`` parts.
+
+    Examples:
+        >>> portable_path("/work/repo/benchmarks/results/x", root="/work/repo")
+        'benchmarks/results/x'
+        >>> portable_path("/data/runs/cai/all/seed0", root="/work/repo", keep=3)
+        '$RUNS/cai/all/seed0'
+    """
+    path = Path(path).resolve()
+    if root is not None:
+        try:
+            return str(path.relative_to(Path(root).resolve()))
+        except ValueError:
+            pass
+    runs = os.environ.get("RUNS")
+    if runs:
+        try:
+            return "$RUNS/" + str(path.relative_to(Path(runs).resolve()))
+        except ValueError:
+            pass
+    return "$RUNS/" + "/".join(path.parts[-keep:])
