@@ -72,18 +72,29 @@ def main(argv: list[str] | None = None) -> dict:
         "--curve-reps", type=int, default=500, help="bootstrap replications per curve point"
     )
     parser.add_argument("--title", default="FetchPickAndPlace")
+    parser.add_argument(
+        "--milestones",
+        nargs="*",
+        default=["object_lifted=0.2", "success_rate=0.9"],
+        metavar="COLUMN=LEVEL",
+        help="per seed, the first evaluation at which a progress.csv column reached a level",
+    )
     args = parser.parse_args(argv)
 
     from torchrl_oc.cai.multi_seed import group_curve, summarize_group
     from torchrl_oc.utils.host import host_info
 
+    try:
+        milestones = {m.split("=")[0]: float(m.split("=")[1]) for m in args.milestones}
+    except (IndexError, ValueError):
+        parser.error(f"--milestones takes COLUMN=LEVEL pairs, got {args.milestones}")
     names = [g.resolve().name for g in args.groups]
     if len(set(names)) != len(names):
         parser.error(f"two RUN_GROUPs share a name: {names}")
     groups, curves = {}, {}
     for group in args.groups:
         try:
-            summary = summarize_group(group, args.budgets, reps=args.reps)
+            summary = summarize_group(group, args.budgets, reps=args.reps, milestones=milestones)
         except FileNotFoundError as err:
             parser.error(str(err))
         summary["path"] = portable(group)
@@ -93,7 +104,7 @@ def main(argv: list[str] | None = None) -> dict:
         ["python benchmarks/cai_rl_seeds.py", *(portable(g) for g in args.groups)]
         + ["--output", portable(args.output), "--budgets", *map(str, args.budgets)]
         + ["--reps", str(args.reps), "--curve-reps", str(args.curve_reps)]
-        + ["--title", repr(args.title)]
+        + ["--title", repr(args.title), "--milestones", *args.milestones]
     )
     result = {
         "command": command,
@@ -114,6 +125,9 @@ def main(argv: list[str] | None = None) -> dict:
             for b, s in g["at"].items()
         ]
         print(f"{name}: " + "; ".join(cells))
+        for entry in g["seeds"]:
+            if entry.get("first_reaching"):
+                print(f"  seed {entry['seed']}: first reaching {entry['first_reaching']}")
     return result
 
 

@@ -49,6 +49,20 @@ def test_summary_per_seed_and_partial_runs(tmp_path):
         summarize_group(tmp_path / "empty")
 
 
+def test_milestones_record_the_first_evaluation_reaching_a_level(tmp_path):
+    group = tmp_path / "all"
+    columns = ["episodes", "success_rate", "object_lifted"]
+    for seed, lifted in enumerate([[0.0, 0.1, 0.3], [0.0, 0.0, 0.0]]):
+        log = ProgressLog(group / f"seed{seed}" / "progress.csv", columns)
+        for i, value in enumerate(lifted):
+            log.append({"episodes": 1000 * (i + 1), "success_rate": value, "object_lifted": value})
+    milestones = {"object_lifted": 0.2, "object_moved": 0.5}  # the second column is absent
+    seeds = summarize_group(group, reps=50, milestones=milestones)["seeds"]
+    assert seeds[0]["first_reaching"] == {"object_lifted>=0.2": 3000, "object_moved>=0.5": None}
+    assert seeds[1]["first_reaching"]["object_lifted>=0.2"] is None
+    assert "first_reaching" not in summarize_group(group, reps=50)["seeds"][0]
+
+
 def test_seeds_script_writes_its_json_and_png(tmp_path):
     her, cai = tmp_path / "runs" / "her", tmp_path / "runs" / "all"
     _write_group(her, [[0.0, 0.02], [0.04, 0.02], [0.0, 0.04]], every=1500)

@@ -30,7 +30,7 @@ Examples:
 from __future__ import annotations
 
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -116,18 +116,33 @@ def summarize_group(
     metric: str = "success_rate",
     reps: int = 2000,
     seed: int = 0,
+    milestones: Mapping[str, float] | None = None,
 ) -> dict:
     """Per-seed values at each budget, and their mean, IQM and 95 % IQM interval.
 
+    Args:
+        milestones: ``{column: level}``; each seed then records the first evaluation at which
+            that ``progress.csv`` column reached the level (``first_reaching``, e.g.
+            ``{"object_lifted": 0.2}``: when the policy first lifts the object in a fifth of
+            its test episodes), None where it never did or the column is absent.
+
     Returns:
-        ``{"name", "seeds": [{"seed", "last_episodes", "success", "evaluated_at", "partial"}],
-        "at": {budget: {"per_seed", "n_seeds", "n_partial", "mean", "iqm", "iqm_ci"}}}``;
-        budgets are string keys (as in JSON).
+        ``{"name", "seeds": [{"seed", "last_episodes", "success", "evaluated_at", "partial"
+        (, "first_reaching")}], "at": {budget: {"per_seed", "n_seeds", "n_partial", "mean",
+        "iqm", "iqm_ci"}}}``; budgets are string keys (as in JSON), milestones
+        ``"column>=level"``.
     """
     runs = read_group(group, metric)
     seeds = []
     for k, rows in runs.items():
         entry = {"seed": k, "last_episodes": float(rows[-1]["episodes"])}
+        if milestones:
+            entry["first_reaching"] = {
+                f"{column}>={level:g}": (
+                    first_reaching(rows, level, column) if column in rows[0] else None
+                )
+                for column, level in milestones.items()
+            }
         entry["success"], entry["evaluated_at"], entry["partial"] = {}, {}, {}
         for budget in budgets:
             value, at, partial = success_at(rows, budget, metric)
