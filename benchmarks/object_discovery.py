@@ -62,7 +62,6 @@ import json
 import math
 import os
 import platform
-import subprocess
 import time
 from pathlib import Path
 
@@ -73,11 +72,14 @@ from tensordict import TensorDict
 from torchrl_oc.metrics import fg_ari, mbo, video_fg_ari, video_mbo
 from torchrl_oc.modules import load_slot_model
 from torchrl_oc.slot_training import (
+    DISCOVERY_TARGETS,
     SlotTrainConfig,
     background_image,
+    latency_history,
     prepare_training_data,
     sample_batch,
     slot_masks,
+    targets_met,
     train_loss,
 )
 from torchrl_oc.transforms import SlotEncoderTransform, slot_what, slot_where
@@ -86,15 +88,6 @@ from torchrl_oc.utils.host import host_info
 from torchrl_oc.utils.slot_data import collect_slot_frames, frames_to_float
 
 RESULTS = Path(__file__).resolve().parent / "results"
-TARGETS = {
-    "fg_ari": (">=", 0.90),
-    "mbo": (">=", 0.70),
-    "video_fg_ari": (">=", 0.85),
-    "what_reid_present": (">=", 0.95),
-    "where_error_px": ("<=", 2.0),
-    "latency_ms": ("<=", 5.0),
-    "latency_ms_compiled": ("<=", 5.0),  # with --compiled-latency
-}
 
 
 def block_masks(k: int, size: int) -> torch.Tensor:
@@ -234,55 +227,6 @@ def latency_ms(transform, frame: torch.Tensor, repeats: int = 50) -> float:
         transform._call(td.clone())
         times.append(time.perf_counter() - t0)
     return 1000 * float(np.median(times))
-
-
-#: what ``latency_history`` keeps of each earlier write of the output file
-HISTORY_KEYS = (
-    "latency_ms",
-    "latency_ms_compiled",
-    "latency_ms_eager_after",
-    "latency_load_average",
-    "train_images_per_s_measured",
-)
-
-
-def latency_history(path: Path, key: str) -> list[dict]:
-    """The timings of earlier writes of ``path`` (same model key), oldest first.
-
-    Latency and throughput depend on the host and its load, unlike the other numbers, so a
-    rerun on another machine keeps the earlier figures beside its own.
-    """
-    if not path.exists():
-        return []
-    old = json.loads(path.read_text())
-    if old.get("results_key") != key:  # another model's file: its timings are not this one's
-        return []
-    history = list(old.get("latency_history", []))
-    previous = old.get("results", {}).get(key, {})
-    if "latency_ms" in previous:
-        entry = {k: previous[k] for k in HISTORY_KEYS if k in previous}
-        history.append({"written": old.get("written") or _commit_date(path), **entry})
-    return history
-
-
-def _commit_date(path: Path) -> str | None:
-    """The date of the newest commit holding ``path`` as it is now (for files written before
-    ``"written"`` existed); ``None`` outside git or for content never committed."""
-
-    def git(*args: str) -> str:
-        return subprocess.run(
-            ["git", *args], cwd=path.parent, capture_output=True, text=True, check=True
-        ).stdout.strip()
-
-    try:
-        blob = git("hash-object", path.name)
-        for line in git("log", "--format=%h %ad", "--date=short", "--", path.name).splitlines():
-            commit, date = line.split()
-            if git("rev-parse", f"{commit}:./{path.name}") == blob:
-                return date
-    except (OSError, subprocess.CalledProcessError):
-        return None
-    return None
 
 
 def train_throughput(model, meta, pixels, steps: int = 5) -> float:
@@ -425,16 +369,7 @@ def main(argv=None) -> dict:
         results[key]["mae_steps"] = mae_rows[-1]["step"]
         results[key]["mae_wall_time_s"] = mae_rows[-1]["wall_time_s"]
         results[key]["mae_held_out_loss"] = mae_rows[-1]["held_out_loss"]
-    targets = {}
-    for name, (op, value) in TARGETS.items():
-        if name not in results[key]:
-            continue
-        got = results[key][name]
-        targets[name] = {
-            "target": f"{op} {value}",
-            "value": got,
-            "met": bool(got >= value if op == ">=" else got <= value),
-        }
+    targets = targets_met(results[key], DISCOVERY_TARGETS)
     out = {
         "checkpoint": str(args.checkpoint.relative_to(RESULTS.parent.parent))
         if args.checkpoint.is_relative_to(RESULTS.parent.parent)

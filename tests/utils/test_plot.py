@@ -36,6 +36,22 @@ def test_cli_overlays_variants_and_seeds(tmp_path):
     assert plot_runs(dirs, tmp_path / "again.png") == {"all": 1, "her": 2}
 
 
+def test_importing_and_plotting_leave_the_matplotlib_backend_alone(tmp_path):
+    """The library draws on matplotlib.figure.Figure: a user's backend stays theirs."""
+    run = _run(tmp_path, "her", 0, [0.1, 0.2])
+    code = (
+        "import sys, matplotlib; matplotlib.use('svg'); "
+        "import torchrl_oc, torchrl_oc.slot_training, torchrl_oc.utils.plot as plot; "
+        "plot.plot_runs([sys.argv[1]], sys.argv[2]); print(matplotlib.get_backend())"
+    )
+    out = tmp_path / "curve.png"
+    done = subprocess.run(
+        [sys.executable, "-c", code, str(run), str(out)], capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.split()[-1] == "svg" and out.stat().st_size > 1000
+
+
 def test_configurations_of_one_variant_are_not_averaged(tmp_path):
     # <label>/seed<k>: two configurations of variant "all" stay two curves
     a = _run(tmp_path, "all", 0, [0.1, 0.2])

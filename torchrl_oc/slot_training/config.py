@@ -1,15 +1,28 @@
-"""How a slot model is built and trained: :class:`SlotTrainConfig` and the learning-rate schedule."""
+"""How a slot model is built and trained: :class:`SlotTrainConfig`, the learning-rate schedule,
+and the options of a pre-training run of ``examples/pretrain_slots.py`` (:class:`SlotPretrainConfig`,
+:func:`parse_pretrain_config`)."""
 
 from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
+import tyro
+
+from torchrl_oc.utils.cli import parse_dataclass
 from torchrl_oc.utils.precision import check_precision
 
-__all__ = ["MAE_COLUMNS", "SlotTrainConfig", "lr_factor"]
+__all__ = [
+    "MAE_COLUMNS",
+    "RESUMABLE",
+    "SlotPretrainConfig",
+    "SlotTrainConfig",
+    "lr_factor",
+    "parse_pretrain_config",
+]
 
 #: the columns of ``mae_progress.csv`` (:func:`pretrain_mae`)
 MAE_COLUMNS = ("step", "loss", "held_out_loss", "images_per_s", "wall_time_s")
@@ -47,7 +60,7 @@ class SlotTrainConfig:
     """decoder hidden layers (DINOSAUR: of its MLP patch decoder)."""
     num_iterations: int = 3
     """Slot Attention iterations."""
-    slot_init: str = "learned"
+    slot_init: Literal["gaussian", "learned"] = "learned"
     """initial slots: ``gaussian`` (sampled, Slot Attention) or ``learned`` (K learned queries,
     BO-QSA: the grouping then does not depend on a draw)."""
     batch_size: int = 16
@@ -214,3 +227,156 @@ def lr_factor(step: int, cfg: SlotTrainConfig, *, mae: bool = False) -> float:
     span = max(total - warmup, 1)
     progress = min((step - warmup) / span, 1.0)
     return 0.1 + 0.45 * (1.0 + math.cos(math.pi * progress))
+
+
+#: options that may differ between a run and its resumption (``--resume``)
+RESUMABLE = frozenset({"resume", "eval_every", "progress", "stop_at"})
+
+
+@dataclasses.dataclass
+class SlotPretrainConfig(SlotTrainConfig):
+    """A pre-training run of ``examples/pretrain_slots.py``: a :class:`SlotTrainConfig` (the
+    model and its optimisation), the frames it trains on and where it writes; one field a flag.
+
+    The frames are random-policy episodes of ``MultiObjectRearrange`` with ``n_objects`` pucks
+    (:func:`~torchrl_oc.utils.slot_data.collect_slot_frames`: training episodes with seed 0,
+    held-out ones with seed 1), or the ``train.pt`` / ``eval.pt`` of ``frames``.
+    ``total_steps`` follows ``steps``. :meth:`train_config` is the model's part (what the
+    checkpoint records), :meth:`run_args` every option (``config.json``).
+
+    Examples:
+        >>> cfg = parse_pretrain_config(["--logdir", "runs/slots/demo", "--steps", "100",
+        ...                              "--robot-rgba", "0.08", "0.08", "0.08", "1"])
+        >>> cfg.total_steps, cfg.robot_rgba, cfg.train_config().total_steps
+        (100, (0.08, 0.08, 0.08, 1.0), 100)
+        >>> cfg.run_args()["logdir"], cfg.run_args()["n_objects"]
+        ('runs/slots/demo', [2, 3, 4])
+    """
+
+    total_steps: tyro.conf.Suppress[int] = 3000
+    """training steps (set from ``steps``)."""
+    logdir: Path = tyro.MISSING
+    """the run's folder: config.json, train.pt / eval.pt (the frames collected), progress.csv,
+    checkpoint.pt, and at the end slots.pt and slots.png (ViT models: also mae_progress.csv,
+    vit.pt)."""
+    steps: int = 3000
+    """training steps; the learning rate decays with a cosine to 10 % of its peak at the end."""
+    eval_every: int = 250
+    """steps between evaluations on the held-out frames (a progress.csv row and a checkpoint)."""
+    resume: bool = False
+    """continue from logdir/checkpoint.pt (or logdir/mae_checkpoint.pt) exactly."""
+    stop_at: int | None = None
+    """checkpoint and stop at this step (continue later with --resume)."""
+    progress: bool = True
+    """show a tqdm bar."""
+    n_objects: tuple[int, ...] = (2, 3, 4)
+    """puck counts of the collected episodes (1 to 4 each)."""
+    train_episodes: int = 40
+    """training episodes per puck count."""
+    eval_episodes: int = 4
+    """held-out episodes per puck count (evaluation only)."""
+    episode_steps: int = 40
+    """frames per episode (the reset frame and episode_steps - 1 random steps)."""
+    image_size: int = 64
+    """rendered frame size (pixels, square)."""
+    camera_zoom: float = 1.25
+    """MultiObjectRearrange(camera_zoom=...)."""
+    robot_rgba: tuple[float, float, float, float] | None = None
+    """draw the robot in this one colour (MultiObjectRearrange(robot_rgba=...)); None: Fetch's
+    own colours."""
+    scene: Literal["plain", "textured"] = "plain"
+    """MultiObjectRearrange(scene=...): textured is the hard scene (textures, clutter, light)."""
+    scene_seed: int = 0
+    """the textured scene's texture set."""
+    frames: Path | None = None
+    """a folder with the train.pt / eval.pt of save_slot_frames, used instead of collecting."""
+
+    def __post_init__(self) -> None:
+        self.total_steps = self.steps
+        self.encoder_strides = tuple(self.encoder_strides)
+        self.n_objects = tuple(self.n_objects)
+        if self.robot_rgba is not None:
+            self.robot_rgba = tuple(float(v) for v in self.robot_rgba)
+        if self.logdir is not tyro.MISSING:
+            self.logdir = Path(self.logdir)
+        if self.frames is not None:
+            self.frames = Path(self.frames)
+
+    def train_config(self) -> SlotTrainConfig:
+        """The model and optimisation part: a :class:`SlotTrainConfig` of these values."""
+        return SlotTrainConfig(
+            **{f.name: getattr(self, f.name) for f in dataclasses.fields(SlotTrainConfig)}
+        )
+
+    def env_kwargs(self) -> dict[str, Any]:
+        """The ``MultiObjectRearrange`` keywords of the collected frames."""
+        kwargs: dict[str, Any] = {"image_size": self.image_size, "camera_zoom": self.camera_zoom}
+        if self.robot_rgba is not None:
+            kwargs["robot_rgba"] = self.robot_rgba
+        if self.scene != "plain":
+            kwargs.update(scene=self.scene, scene_seed=self.scene_seed)
+        return kwargs
+
+    def run_args(self) -> dict[str, Any]:
+        """Every option as JSON values (paths as strings, tuples as lists): ``config.json``,
+        and what ``--resume`` compares with the stored run's."""
+        out = {}
+        for f in dataclasses.fields(self):
+            if f.name == "total_steps":
+                continue
+            value = getattr(self, f.name)
+            if isinstance(value, Path):
+                value = str(value)
+            elif isinstance(value, tuple):
+                value = list(value)
+            out[f.name] = value
+        return out
+
+    def check(self) -> None:
+        """Raise ``ValueError`` / ``FileNotFoundError`` for an unusable run (before anything is
+        written)."""
+        if self.logdir is tyro.MISSING:
+            raise ValueError("logdir is required (--logdir PATH).")
+        super().check()
+        for name in ("steps", "eval_every", "train_episodes", "eval_episodes", "image_size"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {value!r}.")
+        if self.episode_steps < 2:
+            raise ValueError(f"episode_steps must be >= 2, got {self.episode_steps}.")
+        if self.stop_at is not None and self.stop_at < 1:
+            raise ValueError(f"stop_at must be >= 1, got {self.stop_at}.")
+        if not self.n_objects or not all(1 <= n <= 4 for n in self.n_objects):
+            raise ValueError(f"n_objects must be puck counts in 1..4, got {self.n_objects}.")
+        if not self.camera_zoom > 0:
+            raise ValueError(f"camera_zoom must be > 0, got {self.camera_zoom}.")
+        if self.scene not in ("plain", "textured"):
+            raise ValueError(f"unknown scene {self.scene!r}; choose plain or textured.")
+        if self.frames is not None and not all(
+            (self.frames / name).is_file() for name in ("train.pt", "eval.pt")
+        ):
+            raise FileNotFoundError(f"frames {self.frames} lacks train.pt and eval.pt.")
+
+
+def _check_pretrain_config(cfg: SlotPretrainConfig, parser) -> None:
+    try:
+        cfg.check()
+    except (ValueError, NotImplementedError, FileNotFoundError) as err:
+        parser.error(str(err))
+
+
+def parse_pretrain_config(
+    argv: list[str] | None = None,
+    *,
+    presets: Mapping[str, Mapping[str, Any]] | None = None,
+    description: str | None = None,
+) -> SlotPretrainConfig:
+    """A checked :class:`SlotPretrainConfig` from command-line flags (and ``--preset NAME``);
+    a bad option exits with status 2 and the reason, as argparse does."""
+    return parse_dataclass(
+        SlotPretrainConfig,
+        argv,
+        description=description or "Pre-train a slot encoder on MultiObjectRearrange frames.",
+        check=_check_pretrain_config,
+        presets=presets,
+    )

@@ -17,13 +17,10 @@ from collections import defaultdict
 from collections.abc import Sequence
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure  # no pyplot: the user's matplotlib backend stays as it is
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from torchrl_oc.utils.progress import ProgressLog  # noqa: E402
+from torchrl_oc.utils.progress import ProgressLog
 
 __all__ = ["main", "plot_runs"]
 
@@ -83,7 +80,8 @@ def plot_runs(
         if rows and (metric not in rows[0] or x not in rows[0]):
             raise KeyError(f"{progress} has no column {metric!r} or {x!r}: {list(rows[0])}.")
         groups[_label(run_dir)].append(rows)
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig = Figure(figsize=(7, 4.5))
+    ax = fig.subplots()
     for label, runs in sorted(groups.items()):
         runs = [r for r in runs if r]
         if not runs:
@@ -102,7 +100,6 @@ def plot_runs(
     Path(output).parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     fig.savefig(output, dpi=110)
-    plt.close(fig)
     return {label: len(runs) for label, runs in sorted(groups.items())}
 
 
