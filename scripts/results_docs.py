@@ -1587,6 +1587,18 @@ def _discovery() -> str:
     return shown
 
 
+def _slot_encoder() -> str:
+    data = _load("object_discovery.json")
+    if data is None:
+        return "not measured yet"
+    res = data["results"][data["results_key"]]
+    return (
+        f"FG-ARI {res['fg_ari']:.3f}, `where` within {res['where_error_px']:.2f} px (mean), "
+        f"`what` re-identifies a puck in {100 * res['what_reid']:.0f} % of frames, on held-out "
+        "episodes of the easy scene (2-4 pucks)"
+    )
+
+
 def claims() -> list[str]:
     """The README's "Reproduce the papers" table: a row per headline claim of REFERENCE.md."""
     pnp_paper, pnp = _detection("FetchPickAndPlace")
@@ -1664,6 +1676,13 @@ def claims() -> list[str]:
             _ood(),
             _smorl_command("gt_attention_2obj_70k")
             + ", then `python benchmarks/smorl_eval_ood.py RUN_DIR`",
+        ),
+        (
+            "A slot encoder for SMORL: slots with a position and a re-identifying appearance",
+            "SCALOR in the paper; any encoder meeting the requirements",
+            _slot_encoder(),
+            "`python examples/pretrain_slots.py --preset slots --logdir runs/slots`, then "
+            "`python benchmarks/object_discovery.py --checkpoint runs/slots/slots.pt`",
         ),
         (
             "DINOSAUR / VideoSAUR: feature reconstruction finds objects",
