@@ -3,23 +3,23 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
 
 import torch
-import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
-from torchrl.objectives.common import LossModule
+
+from torchrl_oc.objectives.transition import TransitionModelLoss
 
 __all__ = ["SlotTransitionLoss"]
 
 
-class SlotTransitionLoss(LossModule):
+class SlotTransitionLoss(TransitionModelLoss):
     """Gaussian NLL of each entity's state change, over the entities known at ``t`` and ``t+1``.
 
-    Trains the per-entity density ``p(s'_j | s, a)`` of causal action influence (Seitzer,
-    Schölkopf & Martius 2021, https://arxiv.org/abs/2106.03443) when the entities are learned
+    A :class:`~torchrl_oc.objectives.TransitionModelLoss` (the same arguments and NLL) over a
+    set of entities. Trains the per-entity density ``p(s'_j | s, a)`` of causal action
+    influence (Seitzer, Schölkopf & Martius 2021, https://arxiv.org/abs/2106.03443) when the
+    entities are learned
     slots (:class:`~torchrl_oc.transforms.SlotEntities`) and the model predicts all of them at
     once (:class:`~torchrl_oc.modules.SlotTransitionModel`, ``loc`` / ``scale``
     ``[*B, N, D]``). The target of entity j is ``(next_state - state)[..., :D] * target_scale``;
@@ -86,32 +86,6 @@ class SlotTransitionLoss(LossModule):
     tensor_keys: _AcceptedKeys
     out_keys = ["loss_transition", "num_entities"]
 
-    def __init__(
-        self,
-        model: TensorDictModuleBase,
-        *,
-        target_scale: float = 1.0,
-        reduction: Literal["mean", "sum", "none"] = "mean",
-        eps: float | None = None,
-    ) -> None:
-        super().__init__()
-        if reduction not in ("mean", "sum", "none"):
-            raise ValueError(f"reduction must be 'mean', 'sum' or 'none', got {reduction!r}.")
-        if not hasattr(model, "in_keys"):
-            raise TypeError(
-                f"model must be a tensordict module with in_keys/out_keys, got {type(model)}."
-            )
-        self.transition_model = model
-        self.target_scale = float(target_scale)
-        self.reduction = reduction
-        self.eps = float(eps if eps is not None else getattr(model, "min_var", 1e-8))
-        model_out = list(getattr(model, "out_keys", ()))
-        if len(model_out) == 2:
-            self.set_keys(loc=model_out[0], scale=model_out[1])
-
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        pass
-
     @property
     def in_keys(self) -> list[NestedKey]:
         k = self.tensor_keys
@@ -133,9 +107,7 @@ class SlotTransitionLoss(LossModule):
             )
         target = (next_state[..., :d] - state[..., :d]) * self.target_scale
         mask = tensordict.get(k.present).bool() & tensordict.get(k.next_seen).bool()
-        nll = F.gaussian_nll_loss(
-            loc, target.to(loc.dtype), scale.square(), full=True, eps=self.eps, reduction="none"
-        ).sum(-1)
+        nll = self._nll(loc, scale, target)
         nll = torch.where(mask, nll, torch.zeros_like(nll))
         count = mask.sum()
         if self.reduction == "mean":

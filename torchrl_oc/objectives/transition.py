@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+import torch
 import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -136,11 +137,14 @@ class TransitionModelLoss(LossModule):
                 f"({keys.next_target} - {keys.target}) has shape {tuple(target.shape)}: the "
                 "model's target_dim must equal the target entity's size."
             )
-        nll = F.gaussian_nll_loss(
+        loss = self._reduce_loss(self._nll(loc, scale, target), tensordict)
+        return TensorDict({"loss_transition": loss}, batch_size=[])
+
+    def _nll(self, loc: torch.Tensor, scale: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """Gaussian NLL (``full=True``, variance floor ``eps``) summed over the last dim."""
+        return F.gaussian_nll_loss(
             loc, target.to(loc.dtype), scale.square(), full=True, eps=self.eps, reduction="none"
         ).sum(-1)
-        loss = self._reduce_loss(nll, tensordict)
-        return TensorDict({"loss_transition": loss}, batch_size=[])
 
     def extra_repr(self) -> str:
         return f"target_scale={self.target_scale}, reduction={self.reduction!r}"
