@@ -155,3 +155,29 @@ def test_a_non_finite_ddpg_loss_stops_the_run_at_its_last_checkpoint(tmp_path):
     assert "last good checkpoint" in message and "(episode 4)" in message
     state = torch.load(logdir / "checkpoint" / "state.pt", weights_only=False)
     assert state["run"]["episodes"] == 4  # the last good checkpoint is left as it was
+
+
+PRESETS = sorted(p.stem for p in (EXAMPLE.parent / "presets" / "cai_ddpg_her").glob("*.json"))
+
+
+@pytest.mark.slow  # every preset for a few episodes: ~20 s each
+@pytest.mark.parametrize("name", PRESETS)
+def test_every_preset_runs(name, tmp_path):
+    """Each preset runs as committed, shortened by the flags after it (which override it)."""
+    logdir = tmp_path / name
+    run("--preset", name, *SMALL, "--episodes", "8", "--eval-every", "8",
+        "--normalizer-warmup-batches", "2", "--logdir", str(logdir))  # fmt: skip
+    out = summary(logdir)
+    assert out["episodes"] == 8 and out["updates"] == (8 - 4) * 2
+    config = json.loads((logdir / "config.json").read_text())
+    preset = json.loads((EXAMPLE.parent / "presets" / "cai_ddpg_her" / f"{name}.json").read_text())
+    kept = set(preset["config"]) - {"env", "episodes", "eval_episodes", "cai_multiplier"}
+    kept -= {
+        "cai_multiplier_initial",
+        "eval_every",
+        "checkpoint_every",
+        "normalizer_warmup_batches",
+    }
+    for key in kept:  # what the smoke flags do not override is the preset's
+        assert config[key] == str(preset["config"][key]), key
+    assert f"--preset {name}" in (logdir / "command.txt").read_text()
