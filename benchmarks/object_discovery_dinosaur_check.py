@@ -18,14 +18,22 @@ the objects:
 
 The segmentation is read to build the ``onehot`` features (that is the point: they are known
 to separate the objects) and by the evaluation. Reported: FG-ARI / mBO of the decoder masks
-upsampled to the image (the evaluation of ``examples/pretrain_slots.py``), the mean largest mask
-(1 / K: masks that do not decide), the ceiling of patch-resolution masks (the true patch shares
-upsampled the same way) and the block pattern. Target: FG-ARI >= 0.9.
+upsampled to the image (the evaluation of ``examples/pretrain_slots.py``), the same at patch
+resolution (the decoder masks on the patch grid against each patch's majority id:
+:func:`patch_metrics`), the mean largest mask (1 / K: masks that do not decide), the mean largest
+attention and the spread of the slots (:func:`mask_stats`; near 0: the slots are all alike), and
+the ceiling of patch-resolution masks (the true patch shares upsampled as the decoder masks are).
+Target: FG-ARI >= 0.9, at the image's pixels where the ceiling allows it, else at the patches
+(``target_level``; the attention decoder is scored at the pixels): with 4x4 patches of 64x64
+frames the ceiling is about 0.875.
 
 Usage::
 
-    python benchmarks/object_discovery_dinosaur_check.py --frames RUN_DIR   # train.pt, eval.pt
+    python benchmarks/object_discovery_dinosaur_check.py --frames $RUNS/dinosaur/pixel_textured
     python benchmarks/object_discovery_dinosaur_check.py --features encoder --frames RUN_DIR
+
+(``--frames``: a folder with ``train.pt`` / ``eval.pt``; the recorded command names it with
+:func:`~torchrl_oc.utils.run_dir.portable_path`, so set ``RUNS`` to the run root.)
 
 Writes ``benchmarks/results/object_discovery_dinosaur_check[_encoder].json``.
 """
@@ -56,9 +64,11 @@ from torchrl_oc.slot_training import (
     train_loss,
 )
 from torchrl_oc.utils.host import host_info
+from torchrl_oc.utils.run_dir import portable_path
 from torchrl_oc.utils.slot_data import collect_slot_frames, frames_to_float, load_slot_frames
 
-RESULTS = Path(__file__).resolve().parent / "results"
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
 NUM_IDS = 6  # background, pucks 1-4, robot (id n + 1 <= 5)
 
 
@@ -130,6 +140,39 @@ def ceiling(seg: torch.Tensor, patch_size: int) -> dict:
     return {"fg_ari": float(fg_ari(masks, seg).nanmean()), "mbo": float(mbo(masks, seg).nanmean())}
 
 
+@torch.no_grad()
+def patch_metrics(model, frames, features, patch_size: int, seed: int) -> dict:
+    """FG-ARI / mBO of the decoder masks on the patch grid against each patch's majority id
+    (the ceiling is 1: a patch-level mask can match that exactly), every frame from the same
+    initial slots as :func:`~torchrl_oc.slot_training.slot_masks`."""
+    seg = frames["segmentation"].long()
+    g = seg.shape[-1] // patch_size
+    true = patch_shares(seg, patch_size).argmax(-1).reshape(*seg.shape[:2], g, g)
+    init = model.slot_attention.sample_slots((1,), generator=torch.Generator().manual_seed(seed))
+    flat = features.flatten(0, 1)
+    masks = torch.cat(
+        [model(None, init.expand(c.shape[0], -1, -1), features=c).masks for c in flat.split(64)]
+    )
+    masks = masks.reshape(*seg.shape[:2], *masks.shape[1:])
+    return {
+        "fg_ari": float(fg_ari(masks, true).nanmean()),
+        "mbo": float(mbo(masks, true).nanmean()),
+    }
+
+
+@torch.no_grad()
+def mask_stats(model, features) -> dict:
+    """How decided the masks are and how alike the slots: the mean largest decoder mask and
+    attention (1 / K when uniform over the K slots), and the slots' spread (mean distance of a
+    slot from the mean of its image's slots over the mean slot norm; near 0: all alike)."""
+    out = model(None, features=features, generator=torch.Generator().manual_seed(0))
+    s = out.slots
+    spread = (s - s.mean(-2, keepdim=True)).norm(dim=-1).mean() / s.norm(dim=-1).mean()
+    return {"mask_max_mean": float(out.masks.max(-3).values.mean()),
+            "attention_max_mean": float(out.attention.max(-3).values.mean()),
+            "slot_spread": float(spread)}  # fmt: skip
+
+
 def attention_loss(model, batch) -> torch.Tensor:
     """``--decoder attention``: each patch rebuilt from Slot Attention's own attention ``a``
     and the slots' attention-weighted mean features (soft k-means; the feature analogue of the
@@ -174,6 +217,16 @@ def get_frames(args):
         collect_slot_frames((2, 3, 4), episodes=2, seed=2, **common),
         kw,
     )
+
+
+def command(argv: list[str]) -> str:
+    """The command line as a results file records it: the paths after ``--frames``,
+    ``--checkpoint`` and ``--out`` through :func:`~torchrl_oc.utils.run_dir.portable_path`."""
+    words, path_next = [], False
+    for word in argv:
+        words.append(portable_path(word, root=ROOT) if path_next else word)
+        path_next = word in ("--frames", "--checkpoint", "--out")
+    return " ".join(["python", f"benchmarks/{Path(__file__).name}", *words])
 
 
 def main(argv=None) -> dict:
@@ -253,9 +306,9 @@ def main(argv=None) -> dict:
             model.eval()
             if args.decoder_type == "mlp":
                 metrics = evaluate_slot_model(model, held_out, seed=cfg.seed, features=f_eval)
-                with torch.no_grad():
-                    masks = model(None, features=f_eval.flatten(0, 1)[:64]).masks
-                metrics["mask_max_mean"] = float(masks.max(1).values.mean())
+                patch = patch_metrics(model, held_out, f_eval, cfg.patch_size, cfg.seed)
+                metrics.update({f"patch_{k}": v for k, v in patch.items()})
+                metrics.update(mask_stats(model, f_eval.flatten(0, 1)[:64]))
             else:
                 metrics = attention_metrics(model, held_out, f_eval, cfg.seed)
             model.train()
@@ -264,10 +317,11 @@ def main(argv=None) -> dict:
             losses = []
             print(json.dumps(rows[-1]), flush=True)
     final = rows[-1]
+    ceil = ceiling(held_out["segmentation"], cfg.patch_size)
+    level = "pixels" if ceil["fg_ari"] >= 0.9 or args.decoder_type != "mlp" else "patches"
+    score = final["fg_ari"] if level == "pixels" else final["patch_fg_ari"]
     out = {
-        "command": " ".join(
-            ["python", f"benchmarks/{Path(__file__).name}", *(argv or sys.argv[1:])]
-        ).replace(str(Path.home()), "~"),
+        "command": command(argv if argv is not None else sys.argv[1:]),
         "host": host_info(),
         "features": args.features,
         "decoder": args.decoder_type,
@@ -284,11 +338,14 @@ def main(argv=None) -> dict:
         "steps": cfg.total_steps,
         "train_images_per_s": final["images_per_s"],
         "target_fg_ari": 0.9,
+        "target_level": level,
         "results": {
-            "dinosaur": {k: final[k] for k in ("fg_ari", "mbo", "video_fg_ari", "mask_max_mean")},
-            "patch_ceiling": ceiling(held_out["segmentation"], cfg.patch_size),
+            "dinosaur": {
+                k: v for k, v in final.items() if k not in ("step", "loss", "images_per_s")
+            },
+            "patch_ceiling": ceil,
         },
-        "passed": final["fg_ari"] >= 0.9,
+        "passed": score >= 0.9,
         "learning_curve": rows,
     }
     out_path.write_text(json.dumps(out, indent=1))
