@@ -105,7 +105,33 @@ def scalor_network(config: dict) -> bool:
     )
 
 
+#: flags a run of a preset may add without changing what the preset reproduces
+_PRESET_RUN_FLAGS = {"--seed", "--logdir", "--no-progress", "--progress", "--resume"}
+
+
+def preset_of(command: str) -> str | None:
+    """The preset a run's ``command.txt`` ran unchanged (``--preset NAME`` plus only
+    :data:`_PRESET_RUN_FLAGS`), else None.
+
+    >>> preset_of("python examples/smorl.py --preset authors --seed 0 --logdir x --no-progress")
+    'authors'
+    >>> preset_of("python examples/smorl.py --preset authors --steps 10") is None
+    True
+    """
+    words = command.split()
+    if "--preset" not in words:
+        return None
+    i = words.index("--preset")
+    rest = words[:i] + words[i + 2 :]
+    flags = {w for w in rest if w.startswith("--")}
+    return words[i + 1] if flags <= _PRESET_RUN_FLAGS else None
+
+
 def run_name(config: dict) -> str:
+    """The results folder of a run: its preset's name when it ran one unchanged
+    (``config["_preset"]``, from :func:`read_config`), else a name built from its options."""
+    if config.get("_preset"):
+        return config["_preset"]
     name = f"{config['representation']}_{config['policy']}_{config['n_objects']}obj"
     if int(config.get("horizon", 0)):  # a sub-goal horizon other than the mode's default
         name += f"_h{int(config['horizon'])}"
@@ -119,8 +145,10 @@ def run_name(config: dict) -> str:
         name += "_rimclamp"
     if config["representation"] == "slots" and slot_presence(config) != "area":
         name += f"_{slot_presence(config)}"
-    if config.get("goal_density", "pooled") != "pooled":
+    if config.get("goal_density", "pooled") == "per_object":
         name += "_perobject"
+    elif config.get("goal_density", "pooled") != "pooled":
+        name += f"_{config['goal_density']}"
     if int(config.get("slot_permanence", 0)):  # occluded slots held (SlotPermanence)
         name += f"_hold{int(config['slot_permanence'])}"
     if scalor_network(config):
@@ -175,6 +203,8 @@ def relative_paths(text: str, roots: list[Path]) -> str:
 def read_config(run_dir: Path) -> dict:
     """A run's ``config.json``, with the precision its ``summary.json`` says it ran in."""
     config = json.loads((run_dir / "config.json").read_text())
+    if (run_dir / "command.txt").exists():
+        config["_preset"] = preset_of((run_dir / "command.txt").read_text())
     if (run_dir / "summary.json").exists():
         resolved = json.loads((run_dir / "summary.json").read_text()).get("precision")
         if resolved is not None:
