@@ -51,6 +51,7 @@ from torchrl_oc.smorl.attempts import at_rim, attempt_stats, common_point, summa
 from torchrl_oc.smorl.config import horizon
 from torchrl_oc.smorl.saved_run import load_run_agent
 from torchrl_oc.utils.host import host_info
+from torchrl_oc.utils.run_dir import portable_path
 
 
 def main() -> None:
@@ -102,7 +103,8 @@ def main() -> None:
     for r in rows:
         by_order.setdefault(r["order"], []).append(r)
     out = {
-        "command": "python benchmarks/smorl_eval_trace.py " + " ".join(sys.argv[1:]),
+        "command": "python benchmarks/smorl_eval_trace.py "
+        + " ".join(portable_path(a, keep=3) if Path(a).is_dir() else a for a in sys.argv[1:]),
         "host": host_info(),
         "n_objects": cfg.n_objects,
         "checkpoint_env_steps": int(state["run"]["env_steps"]),

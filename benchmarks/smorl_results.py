@@ -15,7 +15,7 @@ are written as ``$RUNS/<root's name>/...`` (:func:`relative_paths`): no machine 
 For every run directory found (``<root>/<name>/seed<k>/`` with a ``progress.csv``) this copies
 ``progress.csv``, ``progress.png``, ``config.json``, ``command.txt`` (and ``summary.json`` of a
 finished run, ``ood.json`` (and ``ood_full_attempts.json``) of ``benchmarks/smorl_eval_ood.py``, ``eval_trace.json`` (and
-``eval_trace_stochastic.json``) of ``benchmarks/smorl_eval_trace.py`` and ``training_subgoals.json`` of
+``eval_trace_stochastic.json``, ``eval_trace_authors.json``) of ``benchmarks/smorl_eval_trace.py`` and ``training_subgoals.json`` of
 ``benchmarks/smorl_training_subgoals.py`` where present) to ``benchmarks/results/smorl/<representation>_<policy>_<n>obj/seed<k>/`` (the
 folder name comes from the run's ``config.json``; ``_h<H>`` is added for a ``--horizon`` other
 than the mode's default, ``_concat`` for the no-attention ablation (``--aggregation concat``), ``_handrandom`` for
@@ -64,6 +64,7 @@ FILES = (
     "ood_full_attempts.json",
     "eval_trace.json",
     "eval_trace_stochastic.json",
+    "eval_trace_authors.json",
     "training_subgoals.json",
 )
 

@@ -1653,8 +1653,12 @@ def claims() -> list[str]:
         (
             "SMORL (ground truth) rearranges 3 objects (final distance / passive)",
             "solves 3-4 objects",
-            _smorl_ratio("gt_attention_3obj_reachable_rimclamp_150k"),
-            _smorl_command("gt_attention_3obj_reachable_rimclamp_150k"),
+            _smorl_ratio("gt_attention_3obj_reachable_rimclamp_150k")
+            + "; with the authors' settings and evaluation protocol "
+            + _smorl_ratio("authors"),
+            _smorl_command("gt_attention_3obj_reachable_rimclamp_150k")
+            + ", "
+            + _smorl_command("authors"),
         ),
         (
             "Flat SAC+HER struggles at 3 objects",

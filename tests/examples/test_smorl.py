@@ -468,14 +468,12 @@ def test_authors_preset_reaches_the_envs_goals_and_evaluation():
 
 def test_every_preset_is_a_committed_run_with_its_options():
     """A preset (examples/presets/smorl/NAME.json) is named as its results folder and sets the
-    options that run's config.json recorded; 'authors' is the one preset of no run yet."""
+    options that run's config.json recorded."""
     results = _ROOT / "benchmarks" / "results" / "smorl"
     assert "authors" in PRESETS and len(PRESETS) >= 10
     for name, preset in PRESETS.items():
         cfg = parse_config(["--preset", name])
         assert preset["description"]
-        if name == "authors":
-            continue
         (run,) = sorted((results / name).glob("seed*"))[:1]
         saved = json.loads((run / "config.json").read_text())
         for key, value in preset["config"].items():
