@@ -1619,8 +1619,13 @@ def claims() -> list[str]:
             "~3,000 episodes (10x fewer)",
             _cai_success("all-cheap-m0.25-first8")
             + "; with bf16 scoring "
-            + _cai_success("all-cheap-m0.25-first8-score-bf16"),
-            _cai_command("all-cheap-m0.25-first8"),
+            + _cai_success("all-cheap-m0.25-first8-score-bf16")
+            + "; with the release's other options (bonus of C(s_t), normalisers from replay "
+            + "batches, xavier init, separate Adams) "
+            + _cai_success("all-cheap-m0.25-first8-release-options"),
+            _cai_command("all-cheap-m0.25-first8")
+            + ", "
+            + _cai_command("all-cheap-m0.25-first8-release-options"),
         ),
         (
             "CAI-bonus: sample efficiency over HER",
