@@ -51,6 +51,7 @@ from pathlib import Path
 from torchrl_oc.smorl.plot import plot_distance_runs
 from torchrl_oc.utils import ProgressLog
 from torchrl_oc.utils.host import host_info
+from torchrl_oc.utils.run_dir import portable_path
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results" / "smorl"
@@ -310,7 +311,10 @@ def main() -> None:
     for key, dirs in by_objects.items():
         plot_distance_runs(dirs, args.output / f"{key}_distance.png", title=f"{key}: evaluation")
     result = {
-        "command": "python benchmarks/smorl_results.py " + " ".join(sys.argv[1:]),
+        "command": "python benchmarks/smorl_results.py "
+        + " ".join(
+            portable_path(a, root=ROOT, keep=1) if Path(a).is_dir() else a for a in sys.argv[1:]
+        ),
         "host": host_info(),
         "runs": summaries,
     }
