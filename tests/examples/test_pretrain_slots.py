@@ -18,7 +18,7 @@ from torchrl_oc.modules import Dinosaur, VideoSlotModel, load_slot_model
 from torchrl_oc.slot_training import DISCOVERY_TARGETS, PROGRESS_COLUMNS, slot_masks
 from torchrl_oc.transforms import SlotEncoderTransform
 from torchrl_oc.utils import ProgressLog
-from torchrl_oc.utils.slot_data import collect_slot_frames, frames_to_float, save_slot_frames
+from torchrl_oc.utils.slot_data import frames_to_float
 
 ROOT = Path(__file__).resolve().parents[2]
 EXAMPLE = ROOT / "examples" / "pretrain_slots.py"
@@ -55,20 +55,6 @@ def run(script: Path, *args: str, ok: bool = True) -> subprocess.CompletedProces
 def same_weights(a: torch.nn.Module, b: torch.nn.Module) -> None:
     for (name, pa), pb in zip(a.state_dict().items(), b.state_dict().values()):
         assert torch.equal(pa, pb), name
-
-
-@pytest.fixture(scope="module")
-def frames_dir(tmp_path_factory):
-    """Real frames (1 and 2 pucks, 32x32), collected once for the runs that pass --frames."""
-    path = tmp_path_factory.mktemp("frames")
-    kw = {"image_size": 32}
-    save_slot_frames(
-        path / "train.pt", collect_slot_frames((1, 2), episodes=2, steps=4, env_kwargs=kw)
-    )
-    save_slot_frames(
-        path / "eval.pt", collect_slot_frames((1, 2), episodes=1, steps=3, seed=1, env_kwargs=kw)
-    )
-    return path
 
 
 def test_collects_trains_and_saves_a_loadable_checkpoint(tmp_path):

@@ -28,7 +28,6 @@ from torchrl_oc.slot_training import (
 )
 from torchrl_oc.utils.cli import load_presets, parse_dataclass
 from torchrl_oc.utils.precision import resolve_precision
-from torchrl_oc.utils.slot_data import collect_slot_frames, save_slot_frames
 
 ROOT = Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "benchmarks" / "results" / "slots"
@@ -50,20 +49,6 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
-
-
-@pytest.fixture(scope="module")
-def frames(tmp_path_factory):
-    """Real frames (1 and 2 pucks, 32x32) in a folder, as ``--frames`` reads them."""
-    path = tmp_path_factory.mktemp("frames")
-    kw = {"image_size": 32}
-    save_slot_frames(
-        path / "train.pt", collect_slot_frames((1, 2), episodes=2, steps=4, env_kwargs=kw)
-    )
-    save_slot_frames(
-        path / "eval.pt", collect_slot_frames((1, 2), episodes=1, steps=3, seed=1, env_kwargs=kw)
-    )
-    return path
 
 
 def _committed_commands() -> dict[str, list[str]]:
@@ -174,10 +159,10 @@ def test_a_config_built_in_code_follows_steps_and_is_checked():
     assert SlotPretrainConfig(scene="textured", scene_seed=3).env_kwargs()["scene_seed"] == 3
 
 
-def test_the_run_folder_is_checked_before_anything_is_written(frames, tmp_path):
+def test_the_run_folder_is_checked_before_anything_is_written(frames_dir, tmp_path):
     """A new run over an old one, --resume of nothing, and --resume with other options are
     refused; a run stopped during MAE pre-training resumes there (no slot-model state yet)."""
-    cfg = SlotPretrainConfig(**TINY_VIT, frames=frames, logdir=tmp_path / "run", steps=4)
+    cfg = SlotPretrainConfig(**TINY_VIT, frames=frames_dir, logdir=tmp_path / "run", steps=4)
     with pytest.raises(FileNotFoundError, match="no checkpoint"):
         resume_checkpoint(dataclasses.replace(cfg, resume=True))
     assert resume_checkpoint(cfg) is None  # a new run
@@ -195,8 +180,8 @@ def test_the_run_folder_is_checked_before_anything_is_written(frames, tmp_path):
     assert resume_checkpoint(dataclasses.replace(cfg, resume=True, eval_every=1)) is None
 
 
-def test_frames_are_read_collected_and_checked(frames, tmp_path):
-    cfg = SlotPretrainConfig(**TINY, frames=frames, logdir=tmp_path / "a")
+def test_frames_are_read_collected_and_checked(frames_dir, tmp_path):
+    cfg = SlotPretrainConfig(**TINY, frames=frames_dir, logdir=tmp_path / "a")
     train, held_out = load_or_collect_frames(cfg)
     assert train.batch_size == (4, 4) and held_out.batch_size == (2, 3)
     with pytest.raises(ValueError, match="pass --image-size 32"):
@@ -222,9 +207,9 @@ def test_frames_are_read_collected_and_checked(frames, tmp_path):
     ],
     ids=["pixel_mlp", "mean_colour", "dinosaur", "video"],
 )
-def test_the_trainer_continues_exactly_from_its_state(kw, frames, tmp_path):
-    cfg = SlotPretrainConfig(**kw, frames=frames, logdir=tmp_path, steps=6).train_config()
-    train, _ = load_or_collect_frames(SlotPretrainConfig(**kw, frames=frames, logdir=tmp_path))
+def test_the_trainer_continues_exactly_from_its_state(kw, frames_dir, tmp_path):
+    cfg = SlotPretrainConfig(**kw, frames=frames_dir, logdir=tmp_path, steps=6).train_config()
+    train, _ = load_or_collect_frames(SlotPretrainConfig(**kw, frames=frames_dir, logdir=tmp_path))
     straight = SlotTrainer(cfg, train["pixels"])
     losses = [straight.train_step()[0] for _ in range(6)]
     split = SlotTrainer(cfg, train["pixels"])
@@ -241,18 +226,18 @@ def test_the_trainer_continues_exactly_from_its_state(kw, frames, tmp_path):
     assert all(torch.isfinite(torch.tensor(losses)))
 
 
-def test_training_reduces_the_loss(frames, tmp_path):
+def test_training_reduces_the_loss(frames_dir, tmp_path):
     kw = dict(TINY, decoder="pixel_mlp", sample_pixels=32, lr=3e-3, steps=30)
-    cfg = SlotPretrainConfig(**kw, frames=frames, logdir=tmp_path)
+    cfg = SlotPretrainConfig(**kw, frames=frames_dir, logdir=tmp_path)
     train, _ = load_or_collect_frames(cfg)
     trainer = SlotTrainer(cfg.train_config(), train["pixels"])
     losses = [trainer.train_step()[0] for _ in range(30)]
     assert sum(losses[-10:]) < sum(losses[:10])
 
 
-def test_precision_fp32_and_auto_agree_on_this_host(frames, tmp_path):
+def test_precision_fp32_and_auto_agree_on_this_host(frames_dir, tmp_path):
     """``auto`` resolves to fp32 where bf16 is emulated: the same steps, bit for bit."""
-    cfg = SlotPretrainConfig(**TINY, frames=frames, logdir=tmp_path)
+    cfg = SlotPretrainConfig(**TINY, frames=frames_dir, logdir=tmp_path)
     train, _ = load_or_collect_frames(cfg)
     runs = {}
     for precision in ("fp32", "auto"):
