@@ -45,11 +45,10 @@ def test_every_option_has_help_text_and_presets_name_results():
     import json
     from pathlib import Path
 
-    import tyro
+    from torchrl_oc.utils.cli import field_help
 
-    docs = tyro._docstrings.get_field_docstring  # the text --help prints
     for field in dataclasses.fields(ddpg_her.Config):
-        assert docs(ddpg_her.Config, field.name, ()), field.name
+        assert field_help(ddpg_her.Config, field.name), field.name
     results = Path(__file__).resolve().parents[2] / "benchmarks" / "results" / "cai_rl"
     for path in ddpg_her.PRESETS.glob("*.json"):
         preset = json.loads(path.read_text())

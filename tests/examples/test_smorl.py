@@ -482,15 +482,12 @@ def test_every_preset_is_a_committed_run_with_its_options():
                 assert saved[key] == str(value), (name, key)
 
 
-def test_every_config_field_has_a_docstring():
-    import inspect
-
+def test_every_config_field_has_help_text():
     from torchrl_oc.smorl import SMORLConfig
+    from torchrl_oc.utils.cli import field_help
 
-    lines = inspect.getsource(SMORLConfig).splitlines()
-    fields = [i for i, line in enumerate(lines) if re.match(r"    \w+: .+ = ", line)]
-    assert len(fields) == len(dataclasses.fields(SMORLConfig))
-    assert all(lines[i + 1].strip().startswith('"""') for i in fields)
+    for field in dataclasses.fields(SMORLConfig):
+        assert field_help(SMORLConfig, field.name), field.name
 
 
 # the budget of a preset smoke run: a few hundred env steps, tiny batches, no compile

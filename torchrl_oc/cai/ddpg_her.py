@@ -63,6 +63,7 @@ from torchrl_oc.modules import GaussianTransitionModel, GoalConditionedMLP, Runn
 from torchrl_oc.objectives import FlatSoftUpdate, GoalDDPGLoss, TransitionModelLoss
 from torchrl_oc.utils.cli import load_presets, parse_dataclass
 from torchrl_oc.utils.precision import resolve_precision
+from torchrl_oc.utils.run_options import CollectorKind, LoggerKind, NumWorkers
 
 __all__ = [
     "CAI_VARIANTS",
@@ -126,18 +127,9 @@ class Config:
     """seeds torch, the envs, the buffer and the exploration"""
     logdir: Path = Path("runs/cai_ddpg_her")
     """where config.json, progress.csv, progress.png and checkpoint/ go"""
-    num_workers: int = 1
-    """training envs (--collector auto: each in its own process when > 1)"""
-    collector: Literal["auto", "local", "multi", "ray"] = "auto"
-    """who steps the --num-workers training envs (torchrl_oc.collectors.make_collector): local
-    (this process), multi (a process each, MultiSyncCollector), ray (a Ray actor each, on the
-    cluster at RAY_ADDRESS, else on a local cluster of --num-workers CPUs; needs
-    `pip install torchrl_oc[distributed]`; CAI-act's model is sent to the workers only after a
-    training call), auto (local for one env, multi for more); evaluation stays here"""
-    logger: Literal["csv", "tensorboard", "wandb"] = "csv"
-    """where the evaluation rows go besides progress.csv (always written, the resumable record):
-    tensorboard or wandb (offline) mirror each row under logdir/<logger>/ through
-    torchrl.record.loggers"""
+    num_workers: NumWorkers = 1
+    collector: CollectorKind = "auto"
+    logger: LoggerKind = "csv"
     checkpoint_every: int = 100
     """episodes between checkpoints (0: never)"""
     resume: bool = False
@@ -518,6 +510,11 @@ class Agent:
 
 
 def make_collector(cfg: Config, agent: Agent, episodes_done: int):
+    """The collector of the remaining training episodes (``--collector``, ``--num-workers``).
+
+    Worker processes and Ray actors get the policy's weights after every batch; CAI-act's
+    transition model is sent to them only when a model-training call has changed it.
+    """
     steps = cfg.max_episode_steps
     remaining = cfg.episodes - episodes_done
     kwargs = dict(

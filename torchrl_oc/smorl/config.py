@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from torchrl_oc.utils.cli import parse_dataclass
+from torchrl_oc.utils.run_options import CollectorKind, LoggerKind, NumWorkers
 
 __all__ = [
     "RESUMABLE",
@@ -101,17 +102,9 @@ class SMORLConfig:
     """seeds torch, the envs, the buffer and the goals"""
     logdir: Path = Path("runs/smorl")
     """where config.json, progress.csv, progress.png and checkpoint/ go"""
-    num_workers: int = 1
-    """training envs (--collector auto: each in its own process when > 1)"""
-    logger: Literal["csv", "tensorboard", "wandb"] = "csv"
-    """where the evaluation rows go besides progress.csv (always written, the resumable record):
-    tensorboard or wandb (offline) mirror each row under logdir/<logger>/ through
-    torchrl.record.loggers"""
-    collector: Literal["auto", "local", "multi", "ray"] = "auto"
-    """who steps the --num-workers training envs (torchrl_oc.collectors.make_collector): local
-    (this process), multi (a process each, MultiSyncCollector), ray (a Ray actor each, on the
-    cluster at RAY_ADDRESS, else on a local cluster of --num-workers CPUs; needs
-    `pip install torchrl_oc[distributed]`), auto (local for one env, multi for more)"""
+    num_workers: NumWorkers = 1
+    logger: LoggerKind = "csv"
+    collector: CollectorKind = "auto"
     checkpoint_every: int = 10000
     """env steps between checkpoints (0: only at the end)"""
     resume: bool = False

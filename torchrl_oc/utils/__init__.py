@@ -5,10 +5,14 @@ from torchrl_oc.utils.host import host_info, host_summary
 from torchrl_oc.utils.loggers import LOGGERS, make_logger
 from torchrl_oc.utils.precision import PRECISIONS, autocast_dtype, bf16_supported, resolve_precision
 from torchrl_oc.utils.progress import ProgressLog
+from torchrl_oc.utils.run_options import CollectorKind, LoggerKind, NumWorkers
 from torchrl_oc.utils.tensordict import child_tensordict, set_child
 
 __all__ = [
+    "CollectorKind",
     "LOGGERS",
+    "LoggerKind",
+    "NumWorkers",
     "PRECISIONS",
     "ProgressLog",
     "autocast_dtype",

@@ -32,7 +32,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
-__all__ = ["load_presets", "parse_dataclass", "preset_argv", "split_preset"]
+__all__ = ["field_help", "load_presets", "parse_dataclass", "preset_argv", "split_preset"]
 
 
 class _ParserShim:
@@ -107,6 +107,23 @@ def preset_argv(preset: Mapping[str, Any]) -> list[str]:
         else:
             argv += [flag, str(value)]
     return argv
+
+
+def field_help(config_cls: type, name: str) -> str:
+    """The help text ``--help`` prints for field ``name`` of ``config_cls`` ("" if none).
+
+    That is the ``tyro.conf.arg(help=...)`` of an ``Annotated`` field type (e.g.
+    :data:`torchrl_oc.utils.run_options.NumWorkers`), else the docstring under the field.
+    """
+    import typing
+
+    import tyro
+
+    hints = typing.get_type_hints(config_cls, include_extras=True)
+    for meta in getattr(hints[name], "__metadata__", ()):
+        if getattr(meta, "help", None):
+            return meta.help
+    return tyro._docstrings.get_field_docstring(config_cls, name, ()) or ""
 
 
 def parse_dataclass(
