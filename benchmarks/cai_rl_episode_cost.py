@@ -17,7 +17,8 @@ phase nested in another is not counted twice):
 ``ddpg_sample``     ``HERReplayBuffer.sample``: sampler, HER relabelling, CAI bonus
 ``ddpg_update``     ``Agent.update`` less the sampling: loss, backward, Adam, target updates
 ``model_train``     ``CAITrainer.train``: the transition-model gradient steps
-``rescore``         ``CAITrainer.rescore``: the whole buffer after each training call
+``rescore``         ``CAITrainer.rescore``: the whole buffer after each training call (or the
+                    latest episodes, ``--cai-rescore-latest-episodes``)
 ``evaluation``      ``evaluate_goal_policy``: the 50 test episodes (and their CAI scores)
 ``logging``         ``plot_runs`` after each evaluation
 ``checkpoint``      ``save_checkpoint``: buffer, models, optimisers
@@ -305,8 +306,19 @@ def measure_variant(example, variant: str, args, logdir: Path) -> dict:
         full_steps = schedule.total_steps(e_full)
         calls = [e for e in range(e_full) if schedule.at(e)[0]]
         ends_share = max(c["scored_states"] / c["rescored"] for c in train_calls)
-        full_states = sum(
-            min(e + 1, cfg.buffer_episodes) * cfg.max_episode_steps * ends_share for e in calls
+
+        def rescored_states(latest: int, every: int) -> float:
+            """States scored by the run's rescorings (latest 0: the whole buffer each call)."""
+            return sum(
+                min(e + 1, cfg.buffer_episodes, latest if latest and k % every else e + 1)
+                * cfg.max_episode_steps
+                * ends_share
+                for k, e in enumerate(calls)
+            )
+
+        full_states = rescored_states(
+            getattr(cfg, "cai_rescore_latest_episodes", 0),
+            getattr(cfg, "cai_full_rescore_every", 1),
         )
         project["model_train"] = full_steps * ms_per_step / 1e3 / e_full
         project["rescore"] = full_states * s_per_state / e_full
@@ -328,6 +340,10 @@ def measure_variant(example, variant: str, args, logdir: Path) -> dict:
                 / 1e3
                 / e_full
                 for m, mi in ((2, 8), (1, 4), (0.5, 2), (0.25, 1))
+            },
+            "what_if_rescore_s_per_episode": {
+                f"latest {n} episodes, full every {k}": rescored_states(n, k) * s_per_state / e_full
+                for n, k in ((0, 1), (1000, 2), (1000, 4), (500, 4))
             },
         }
     else:

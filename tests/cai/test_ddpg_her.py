@@ -33,7 +33,9 @@ def one_thread():
 def test_bad_input_is_refused():
     for argv in (["--variant", "nope"], ["--env", "Slide1D"], ["--target-update", "never"],
                  ["--cai-variance-head", "diagonal"], ["--cai-diagnostics-episodes", "-1"],
-                 ["--preset", "nope"], ["--episodes", "0"]):  # fmt: skip
+                 ["--preset", "nope"], ["--episodes", "0"],
+                 ["--cai-rescore-latest-episodes", "-1"], ["--cai-full-rescore-every", "0"],
+                 ["--cai-full-rescore-every", "4"]):  # fmt: skip
         with pytest.raises(SystemExit):
             ddpg_her.parse_config(argv)
     with pytest.raises(ValueError, match="needs a goal env with observation, achieved_goal"):
@@ -186,6 +188,14 @@ def test_xavier_init(tmp_path):
     online = agent.loss.value_network_params.flatten_keys()
     target = agent.loss.target_value_network_params.flatten_keys()
     assert all(torch.equal(online[k], target[k]) for k in online.keys())
+
+
+def test_partial_rescoring_reaches_the_trainer(tmp_path):
+    flags = ("--variant", "all", "--cai-rescore-latest-episodes", "3")
+    _, agent, _ = _agent(tmp_path, *flags, "--cai-full-rescore-every", "2")
+    assert (agent.cai.rescore_latest_episodes, agent.cai.full_rescore_every) == (3, 2)
+    _, default, _ = _agent(tmp_path, "--variant", "all")
+    assert (default.cai.rescore_latest_episodes, default.cai.full_rescore_every) == (None, 1)
 
 
 def test_separate_optimizers_step_the_critic_first(tmp_path):

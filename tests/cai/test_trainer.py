@@ -162,6 +162,71 @@ def test_state_dict_resumes_identically(episodes, action_spec):
     assert (a.episodes, a.train_calls, a.model_steps) == (b.episodes, b.train_calls, b.model_steps)
 
 
+def test_partial_rescores_touch_only_the_latest_episodes(episodes, action_spec):
+    """rescore_latest_episodes=2, full_rescore_every=2: calls 1 and 3 full, call 2 partial."""
+    schedule = CAISchedule(
+        warmup_episodes=2, train_every=1, episode_len=STEPS, multiplier_initial=1, multiplier=1
+    )
+    cai = _trainer(
+        action_spec,
+        schedule=schedule,
+        sampler=CAIPrioritizedSampler(10 * STEPS),
+        update_priorities=True,
+        rescore_latest_episodes=2,
+        full_rescore_every=2,
+    )
+    full = _trainer(action_spec, schedule=schedule, sampler=CAIPrioritizedSampler(10 * STEPS))
+    for ep in episodes[:2]:
+        cai.extend(ep)
+        full.extend(ep)
+    first = cai.replay_buffer.storage[:]["cai_score"].clone()
+    assert torch.equal(first, full.replay_buffer.storage[:]["cai_score"])  # call 1 is full
+    cai.extend(episodes[2])  # call 2: only episodes 1 and 2 (indices 50-149) are rescored
+    stored = cai.replay_buffer.storage[:]
+    score, next_score = stored["cai_score"], stored["next", "cai_score"]
+    assert torch.equal(score[:STEPS], first[:STEPS])  # episode 0 keeps its old scores
+    assert not torch.equal(score[STEPS : 2 * STEPS], first[STEPS:])  # the model moved on
+    # rescore(index) writes the scorer's values for exactly those indices
+    rng = cai.scorer.generator.get_state()
+    cai.rescore(torch.arange(STEPS, 3 * STEPS))
+    cai.scorer.generator.set_state(rng)
+    fresh = cai.scorer.score(stored["observation"][STEPS:])["cai_score"]
+    stored = cai.replay_buffer.storage[:]
+    score, next_score = stored["cai_score"], stored["next", "cai_score"]
+    assert torch.equal(score[STEPS:], fresh) and torch.equal(score[:STEPS], first[:STEPS])
+    inside = ~stored["next", "done"].reshape(-1)[STEPS:-1]
+    assert torch.equal(next_score[STEPS:-1][inside], score[STEPS + 1 :][inside])
+    assert cai.history[1]["rescored"] == 2 * STEPS and not cai.history[1]["rescore_full"]
+    n = len(cai.replay_buffer)
+    assert torch.allclose(cai.replay_buffer.sampler.scores[:n], score.reshape(-1))
+    cai.extend(episodes[3])  # call 3: the whole buffer again
+    assert cai.history[2]["rescored"] == 4 * STEPS and cai.history[2]["rescore_full"]
+
+
+def test_partial_rescore_window_resumes(episodes, action_spec):
+    schedule = CAISchedule(
+        warmup_episodes=1, train_every=1, episode_len=STEPS, multiplier_initial=0.2, multiplier=0.2
+    )
+    kwargs = dict(schedule=schedule, rescore_latest_episodes=2, full_rescore_every=4)
+    a = _trainer(action_spec, **kwargs)
+    for ep in episodes[:3]:
+        a.extend(ep)
+    b = _trainer(action_spec, **kwargs)
+    b.replay_buffer.extend(a.replay_buffer.storage[:].clone())
+    buffer = io.BytesIO()
+    torch.save(a.state_dict(), buffer)
+    buffer.seek(0)
+    b.load_state_dict(torch.load(buffer, weights_only=False))
+    b.scorer.generator.set_state(a.scorer.generator.get_state())  # the example saves it apart
+    assert torch.equal(torch.cat([i for i, _ in b._latest]), torch.arange(STEPS, 3 * STEPS))
+    for cai in (a, b):
+        cai.extend(episodes[3])
+    assert torch.equal(
+        a.replay_buffer.storage[:]["cai_score"], b.replay_buffer.storage[:]["cai_score"]
+    )
+    assert a.history[-1]["rescored"] == b.history[-1]["rescored"] == 2 * STEPS
+
+
 def test_registers_as_trainer_hook(action_spec):
     from torchrl.collectors import Collector
     from torchrl.trainers import Trainer
@@ -196,6 +261,10 @@ def test_bad_arguments(action_spec):
         CAITrainer(loss, model, rb)
     with pytest.raises(ValueError, match="batch_size must be a positive int"):
         CAITrainer(loss, CAIScorer(model, action_spec), rb, batch_size=0)
+    with pytest.raises(ValueError, match="rescore_latest_episodes must be a positive int"):
+        CAITrainer(loss, CAIScorer(model, action_spec), rb, rescore_latest_episodes=0)
+    with pytest.raises(ValueError, match="full_rescore_every=4 needs rescore_latest_episodes"):
+        CAITrainer(loss, CAIScorer(model, action_spec), rb, full_rescore_every=4)
 
 
 def _state(cai):

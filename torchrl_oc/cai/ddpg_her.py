@@ -186,6 +186,14 @@ class Config:
     """model steps per transition at the first training call"""
     cai_train_every: int = 100
     """episodes between CAI model trainings (steps scale with it)"""
+    cai_rescore_latest_episodes: int = 0
+    """after a CAI model training call, rescore only the latest this many episodes, except on
+    every --cai-full-rescore-every-th call (the first included); 0: the whole buffer after
+    every call (the authors' released configs). Ours, an option of the authors' trainer: it
+    cuts the rescoring cost, older episodes keep stale scores"""
+    cai_full_rescore_every: int = 1
+    """with --cai-rescore-latest-episodes: every this-many-th training call rescores the whole
+    buffer"""
     cai_precision: Literal["auto", "bf16", "fp32"] = "auto"
     """CAI model training (and, unless --cai-score-precision says otherwise, scoring) precision:
     auto = bf16 autocast only where the host has native bf16 (AMX / AVX512-BF16), else fp32"""
@@ -235,6 +243,18 @@ def check_config(cfg: Config, parser: argparse.ArgumentParser) -> None:
     if cfg.normalizer_warmup_batches < 0:
         parser.error(
             f"--normalizer-warmup-batches must be >= 0, got {cfg.normalizer_warmup_batches}"
+        )
+    if cfg.cai_rescore_latest_episodes < 0:
+        parser.error(
+            f"--cai-rescore-latest-episodes must be >= 0 (0: the whole buffer), got "
+            f"{cfg.cai_rescore_latest_episodes}"
+        )
+    if cfg.cai_full_rescore_every < 1:
+        parser.error(f"--cai-full-rescore-every must be >= 1, got {cfg.cai_full_rescore_every}")
+    if cfg.cai_full_rescore_every > 1 and cfg.cai_rescore_latest_episodes == 0:
+        parser.error(
+            "--cai-full-rescore-every > 1 needs --cai-rescore-latest-episodes N: what the other "
+            "calls rescore"
         )
     for name in ("episodes", "num_workers", "eval_episodes", "eval_every", "updates_per_episode"):
         if getattr(cfg, name) < 1:
@@ -375,6 +395,8 @@ class Agent:
                 ),
                 autocast_dtype=bf16,
                 update_priorities=v in ("prio", "all"),
+                rescore_latest_episodes=cfg.cai_rescore_latest_episodes or None,
+                full_rescore_every=cfg.cai_full_rescore_every,
                 progress=cfg.progress,
                 seed=cfg.seed,
             )

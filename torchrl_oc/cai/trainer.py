@@ -49,7 +49,9 @@ class CAITrainer(TrainerHookBase):
     3. when the schedule says so, train the model (``loss_module``, e.g.
        :class:`~torchrl_oc.objectives.transition.TransitionModelLoss`) for the scheduled number of
        Adam steps on batches drawn from the stored transitions (a share ``p_recent`` from the
-       latest ``train_every`` episodes), then rescore the whole buffer in place.
+       latest ``train_every`` episodes), then rescore the whole buffer in place (or, with
+       ``rescore_latest_episodes``, only the latest episodes on all but every
+       ``full_rescore_every``-th call, as the authors' ``OnlineModelTrainer`` can).
 
     Rescoring needs each distinct state once: ``C(s_{t+1})`` is copied from the next stored
     transition wherever its observation is the same state, and scored only at episode ends.
@@ -57,7 +59,7 @@ class CAITrainer(TrainerHookBase):
     It is a torchrl trainer hook (:meth:`register` adds it as a ``"batch_process"`` op of a
     :class:`torchrl.trainers.Trainer`, where it replaces the replay-buffer hook's ``extend``),
     and a plain callable for a hand-written loop. :meth:`state_dict` holds the model, the
-    optimiser, the schedule position, the recent-episode window and the RNG.
+    optimiser, the schedule position, the recent-episode windows and the RNG.
 
     Args:
         loss_module (LossModule): the transition-model loss; its parameters are trained.
@@ -79,6 +81,12 @@ class CAITrainer(TrainerHookBase):
             ``("next", "done")``.
         update_priorities (bool): pass ``C(s_t)`` to ``replay_buffer.update_priority``.
             Defaults to ``False``.
+        rescore_latest_episodes (int, optional): rescore only the transitions of (at least) the
+            latest this many stored episodes after a training call, except on every
+            ``full_rescore_every``-th call (the first included), which rescores the whole
+            buffer. Older episodes keep the scores of their last rescoring. Defaults to
+            ``None``: the whole buffer after every call (the authors' released configs).
+        full_rescore_every (int): see ``rescore_latest_episodes``. Defaults to 1.
         progress (bool): tqdm bars for training and rescoring. Defaults to ``False``.
         seed (int): seeds the model batches. Defaults to 0.
 
@@ -125,6 +133,8 @@ class CAITrainer(TrainerHookBase):
         next_observation_key: NestedKey = ("next", "observation"),
         end_key: NestedKey = ("next", "done"),
         update_priorities: bool = False,
+        rescore_latest_episodes: int | None = None,
+        full_rescore_every: int = 1,
         progress: bool = False,
         seed: int = 0,
     ) -> None:
@@ -134,6 +144,19 @@ class CAITrainer(TrainerHookBase):
             )
         if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
             raise ValueError(f"batch_size must be a positive int, got {batch_size!r}.")
+        for name, value in (
+            ("rescore_latest_episodes", rescore_latest_episodes),
+            ("full_rescore_every", full_rescore_every),
+        ):
+            if value is None and name == "rescore_latest_episodes":
+                continue
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive int, got {value!r}.")
+        if full_rescore_every > 1 and rescore_latest_episodes is None:
+            raise ValueError(
+                f"full_rescore_every={full_rescore_every} needs rescore_latest_episodes (what the "
+                "other calls rescore); without it every call rescores the whole buffer."
+            )
         self.loss_module = loss_module
         self.scorer = scorer
         self.replay_buffer = replay_buffer
@@ -145,6 +168,8 @@ class CAITrainer(TrainerHookBase):
         self.next_observation_key = next_observation_key
         self.end_key = end_key
         self.update_priorities = update_priorities
+        self.rescore_latest_episodes = rescore_latest_episodes
+        self.full_rescore_every = full_rescore_every
         self.progress = progress
         params = list(loss_module.parameters())
         self.optimizer = torch.optim.Adam(
@@ -156,6 +181,7 @@ class CAITrainer(TrainerHookBase):
         self.model_steps = 0
         self.history: list[dict[str, Any]] = []
         self._recent: collections.deque = collections.deque()  # (indices, episodes ended)
+        self._latest: collections.deque = collections.deque()  # the same, for rescoring
 
     @property
     def model_trained(self) -> bool:
@@ -185,39 +211,65 @@ class CAITrainer(TrainerHookBase):
         tensordict.set(self.next_score_key, self._score(tensordict.get(self.next_observation_key)))
         return tensordict
 
-    def rescore(self) -> dict[str, float]:
-        """Rescore every stored transition in place (and the sampler's priorities)."""
+    def rescore(self, index: torch.Tensor | None = None) -> dict[str, float]:
+        """Rescore stored transitions in place (and the sampler's priorities).
+
+        Args:
+            index (torch.Tensor, optional): the storage indices to rescore. Defaults to every
+                stored transition.
+        """
         start = time.perf_counter()
         storage = self.replay_buffer.storage
         n = len(storage)
         view = storage[:n]
         obs = view.get(self.scorer.observation_key)
         next_obs = view.get(self.next_observation_key)
-        bar = tqdm(total=n, desc="rescore", disable=not self.progress, leave=False)
-        scores = torch.empty(n, 1)
+        if index is not None:
+            index = torch.unique(index.reshape(-1))  # sorted
+            obs, next_obs = obs[index], next_obs[index]
+        m = len(obs)
+        bar = tqdm(total=m, desc="rescore", disable=not self.progress, leave=False)
+        scores = torch.empty(m, 1)
         chunk = 16384
-        for s in range(0, n, chunk):
+        for s in range(0, m, chunk):
             scores[s : s + chunk] = self._score(obs[s : s + chunk])
-            bar.update(min(chunk, n - s))
+            bar.update(min(chunk, m - s))
         bar.close()
         # C(s_{t+1}) is C of the next stored state wherever that is the same observation
-        next_scores = torch.empty(n, 1)
-        same = torch.zeros(n, dtype=torch.bool)
+        next_scores = torch.empty(m, 1)
+        same = torch.zeros(m, dtype=torch.bool)
         same[:-1] = (next_obs[:-1] == obs[1:]).all(-1)
+        if index is not None:
+            same[:-1] &= index[1:] == index[:-1] + 1
         next_scores[:-1] = scores[1:]
         if (~same).any():
             next_scores[~same] = self._score(next_obs[~same])
         # every score is computed (and checked finite) before anything is written
-        view.set_(self.score_key, scores.to(view.get(self.score_key).dtype))
-        view.set_(self.next_score_key, next_scores.to(view.get(self.next_score_key).dtype))
+        score_dtype = view.get(self.score_key).dtype
+        next_dtype = view.get(self.next_score_key).dtype
+        if index is None:
+            view.set_(self.score_key, scores.to(score_dtype))
+            view.set_(self.next_score_key, next_scores.to(next_dtype))
+        else:
+            view.set_at_(self.score_key, scores.to(score_dtype), index)
+            view.set_at_(self.next_score_key, next_scores.to(next_dtype), index)
         if self.update_priorities:
             # scores are divergences (>= 0); the clamp removes rounding below 0
-            self.replay_buffer.update_priority(torch.arange(n), scores.reshape(-1).clamp_min(0))
+            where = torch.arange(n) if index is None else index
+            self.replay_buffer.update_priority(where, scores.reshape(-1).clamp_min(0))
         return {
-            "rescored": n,
-            "scored_states": n + int((~same).sum()),
+            "rescored": m,
+            "scored_states": m + int((~same).sum()),
             "rescore_s": time.perf_counter() - start,
         }
+
+    def _rescore_index(self) -> torch.Tensor | None:
+        """What the training call just made rescores: ``None`` (everything) or indices."""
+        if self.rescore_latest_episodes is None:
+            return None
+        if (self.train_calls - 1) % self.full_rescore_every == 0:
+            return None
+        return torch.cat([i for i, _ in self._latest])
 
     # -- storing ---------------------------------------------------------------------------
 
@@ -237,10 +289,9 @@ class CAITrainer(TrainerHookBase):
         if self.update_priorities:
             scores = tensordict.get(self.score_key).reshape(-1).clamp_min(0)
             self.replay_buffer.update_priority(index, scores)
-        self._recent.append((index.reshape(-1).clone(), ended))
-        window = self.schedule.train_every
-        while len(self._recent) > 1 and sum(e for _, e in list(self._recent)[1:]) >= window:
-            self._recent.popleft()
+        _push(self._recent, index, ended, self.schedule.train_every)
+        if self.rescore_latest_episodes is not None:
+            _push(self._latest, index, ended, self.rescore_latest_episodes)
         due = None
         for episode in range(self.episodes, self.episodes + ended):
             train, steps, p_recent = self.schedule.at(episode)
@@ -250,7 +301,8 @@ class CAITrainer(TrainerHookBase):
         if due is not None:
             episode, steps, p_recent = due
             record = {"episode": episode, **self.train(steps, p_recent)}
-            record.update(self.rescore())
+            part = self._rescore_index()
+            record.update(self.rescore(part), rescore_full=part is None)
             self.history.append(record)
         return index
 
@@ -355,6 +407,7 @@ class CAITrainer(TrainerHookBase):
             "model_steps": self.model_steps,
             "history": list(self.history),
             "recent": list(self._recent),
+            "latest": list(self._latest),
         }
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
@@ -366,8 +419,16 @@ class CAITrainer(TrainerHookBase):
         self.model_steps = state_dict["model_steps"]
         self.history = list(state_dict["history"])
         self._recent = collections.deque(state_dict["recent"])
+        self._latest = collections.deque(state_dict.get("latest", ()))
 
     def register(self, trainer, name: str = "cai_trainer") -> None:
         """Add this hook to a :class:`torchrl.trainers.Trainer` as a ``"batch_process"`` op."""
         trainer.register_op("batch_process", self)
         trainer.register_module(name, self)
+
+
+def _push(window: collections.deque, index: torch.Tensor, ended: int, episodes: int) -> None:
+    """Append a stored batch and drop the oldest ones while the rest holds ``episodes`` ends."""
+    window.append((index.reshape(-1).clone(), ended))
+    while len(window) > 1 and sum(e for _, e in list(window)[1:]) >= episodes:
+        window.popleft()
