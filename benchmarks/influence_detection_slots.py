@@ -107,6 +107,16 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--num-samples", type=int, default=64, help="K, CAI candidate actions")
     p.add_argument("--alpha", type=float, default=0.3, help="what match threshold")
     p.add_argument("--max-age", type=int, default=40, help="SlotEntities: steps to hold")
+    p.add_argument(
+        "--occluded", choices=["hold", "follow"], default="hold",
+        help="SlotEntities: a hidden puck stays as last seen (hold) or moves with its occluder",
+    )  # fmt: skip
+    p.add_argument("--follow-radius", type=float, default=0.3, help="SlotEntities, with follow")
+    p.add_argument(
+        "--targets", choices=["seen", "present"], default="seen",
+        help="slot model targets: entities seen at t+1, or also held ones (with --occluded "
+        "follow: the occluder's motion)",
+    )  # fmt: skip
     p.add_argument("--extra-entities", type=int, default=2, help="entity positions beyond n+1")
     p.add_argument("--timing-frames", type=int, default=200)
     p.add_argument("--seed", type=int, default=0)
@@ -238,7 +248,7 @@ def train_and_score(
         state=(ent_key, "state"),
         next_state=("next", ent_key, "state"),
         present=(ent_key, "present"),
-        next_seen=("next", ent_key, "seen"),
+        next_seen=("next", ent_key, args.targets if ent_key == "entities" else "seen"),
     )
     t0 = time.perf_counter()
     history = fit_transition_model(
@@ -361,7 +371,8 @@ def run(n: int, args, encoder, env_kwargs) -> tuple[dict, dict]:
     n_ent = n + 1 + args.extra_entities
     entities = SlotEntities(
         num_entities=n_ent, alpha=args.alpha, max_age=args.max_age, where_dims=4,
-        include_what=True, min_reid_rate=0.0,
+        include_what=True, min_reid_rate=0.0, occluded=args.occluded,
+        follow_radius=args.follow_radius,
     )  # fmt: skip
     for part in (train, val):
         entities(part)

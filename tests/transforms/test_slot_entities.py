@@ -76,6 +76,61 @@ def test_an_unseen_entity_is_held_then_dropped():
     assert torch.allclose(held["state"][1], torch.tensor([0.5, 0.5]))  # as last seen
 
 
+def test_an_occluded_entity_follows_its_occluder():
+    """The gripper (grey) pushes the red puck and covers it: red moves with it, then is re-seen."""
+    grip = [[0.0, 0.0], [0.1, 0.0], [0.2, 0.0], [0.3, 0.0], [0.4, 0.0]]
+    red = [[0.08, 0.02], None, None, [0.38, 0.02], None]
+    frames = []
+    for g, r in zip(grip, red):
+        xy = [g, r if r is not None else [0.0, 0.0], [0.9, 0.9]]
+        frames.append(slots([GREY, RED, GREEN], xy, [True, r is not None, True]))
+    for occluded, expected in (
+        ("follow", [[0.08, 0.02], [0.18, 0.02], [0.28, 0.02], [0.38, 0.02], [0.48, 0.02]]),
+        ("hold", [[0.08, 0.02]] * 3 + [[0.38, 0.02]] * 2),
+    ):
+        ent = SlotEntities(num_entities=3, max_age=3, occluded=occluded)
+        prev, states, anchors = None, [], []
+        for frame in frames:
+            prev = ent.track(prev, frame)
+            states.append(prev["state"][1].tolist())
+            if occluded == "follow":
+                anchors.append(prev["anchor"][1].item())
+                assert prev["offset"].shape == (3, 2)
+            else:
+                assert "anchor" not in prev.keys()
+        assert torch.allclose(torch.tensor(states), torch.tensor(expected), atol=1e-6), occluded
+        if occluded == "follow":
+            # red follows entity 0 (the gripper, 0.08 away), not green (far); -1 once seen again
+            assert anchors == [-1, 0, 0, -1, 0]
+
+
+def test_an_entity_without_an_occluder_nearby_is_held():
+    ent = SlotEntities(num_entities=2, max_age=3, occluded="follow", follow_radius=0.05)
+    prev = ent.track(None, slots([GREY, RED], [[0.0, 0.0], [0.3, 0.0]], [True, True]))
+    for x in (0.1, 0.2):
+        prev = ent.track(prev, slots([GREY, RED], [[x, 0.0], [0.0, 0.0]], [True, False]))
+    assert prev["anchor"].tolist() == [-1, -1]
+    assert torch.allclose(prev["state"][1], torch.tensor([0.3, 0.0]))  # as last seen
+
+
+def test_follow_in_an_env_keeps_its_specs(one_thread):
+    encoder = SlotEncoderTransform.from_checkpoint(ENCODER, **SLOT_PRESENCE["objects"])
+    meta = encoder.checkpoint_metadata
+    base = make_env(
+        "MultiObjectRearrange", n_objects=1, mode="push", action_mode="xy", from_pixels=True,
+        goal_pixels=False, camera_zoom=meta["camera_zoom"], robot_rgba=meta["robot_rgba"],
+        max_episode_steps=4,
+    )  # fmt: skip
+    entities = SlotEntities(num_entities=3, max_age=3, occluded="follow", min_reid_rate=0.0)
+    env = TransformedEnv(base, Compose(encoder, entities))
+    check_env_specs(env, seed=0)
+    with torch.no_grad():
+        td = env.rollout(4)
+    env.close()
+    assert td["next", "entities", "anchor"].shape == (4, 3)
+    assert td["next", "entities", "offset"].shape == (4, 3, 2)
+
+
 def test_entity_observation_zeroes_absent_entities():
     ent = SlotEntities(num_entities=3, max_age=1)
     e0 = ent.track(None, slots([RED, GREEN], [[0.1, 0.2], [0.5, 0.5]], [True, True]))
@@ -159,6 +214,10 @@ def test_bad_input_is_rejected():
         SlotEntities(max_age=-1)
     with pytest.raises(ValueError, match="where_dims"):
         SlotEntities(where_dims=5)
+    with pytest.raises(ValueError, match="occluded must be"):
+        SlotEntities(occluded="guess")
+    with pytest.raises(ValueError, match="max_age=0 holds none"):
+        SlotEntities(occluded="follow")
     with pytest.raises(KeyError, match="after the slot encoder"):
         SlotEntities()(TensorDict({"pixels": torch.zeros(2, 3)}, [2]))
     with pytest.raises(ValueError, match=r"trajectories \[\*B, T\]"):

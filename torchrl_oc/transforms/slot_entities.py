@@ -12,7 +12,9 @@ entity positions that follow one object each through an episode:
   nearest first, within ``alpha``: eq. 7's match of SMORL, https://arxiv.org/abs/2011.14381);
 - an unmatched slot takes a free entity position (a new object);
 - an entity whose object is not seen is held, as it was last seen, for up to ``max_age`` steps
-  (as :class:`SlotPermanence` does for slots), then dropped.
+  (as :class:`SlotPermanence` does for slots), then dropped. With ``occluded="follow"`` a held
+  entity moves with the entity it vanished next to (its occluder, e.g. the gripper that covers
+  a pushed puck seen from the top), at the offset it had when last seen.
 
 The entity state is each slot's ``where`` (its first ``where_dims`` entries), optionally followed
 by its ``what`` and its ``embedding``.
@@ -101,6 +103,10 @@ class SlotEntities(Transform):
     ``seen``     [*B, N] bool         seen in this frame (``present`` and ``age == 0``)
     ``age``      [*B, N] int64        steps since it was last seen (0 when seen or absent)
     ``slot``     [*B, N] int64        the slot index it came from in this frame, -1 if none
+    ``anchor``   [*B, N] int64        ``occluded="follow"`` only: the entity a held one follows
+                                      (-1: none)
+    ``offset``   [*B, N, P] float32   ``occluded="follow"`` only: its ``where`` offset to the
+                                      anchor (P = ``min(where_dims, 2)``: x, y)
     ===========  ===================  ===========================================================
 
     and ``observation_key`` ``[*B, N * (3 + F)]``, the flat :func:`entity_observation` that a
@@ -135,6 +141,14 @@ class SlotEntities(Transform):
             re-identified).
         alpha (float): ``what`` distance under which a slot is the same object. Defaults to 0.3.
         max_age (int): steps an unseen entity is held. Defaults to 0 (never held).
+        occluded (str): what a held entity's state does: ``"hold"`` (stays as last seen) or
+            ``"follow"`` (its x, y move with the nearest entity seen in both frames when it
+            vanished, within ``follow_radius``: an object hidden under the gripper moves with
+            it). The model then sees where an occluded puck is pushed; with
+            :class:`~torchrl_oc.objectives.SlotTransitionLoss` keyed on ``("next", "entities",
+            "present")`` it also learns from those steps. Defaults to ``"hold"``.
+        follow_radius (float): largest ``where`` distance (x, y) to the occluder. Defaults to
+            0.3 (``where`` spans [-1, 1] over the image).
         where_dims (int): leading entries of ``where`` in the state (2: the centroid ``(x, y)``;
             4 adds the spreads). Defaults to 2.
         include_what (bool): append ``what`` to the state. Defaults to ``False``.
@@ -172,6 +186,8 @@ class SlotEntities(Transform):
         num_entities: int | None = None,
         alpha: float = 0.3,
         max_age: int = 0,
+        occluded: Literal["hold", "follow"] = "hold",
+        follow_radius: float = 0.3,
         where_dims: int = 2,
         include_what: bool = False,
         include_embedding: bool = False,
@@ -190,6 +206,15 @@ class SlotEntities(Transform):
             raise ValueError(f"max_age must be an int >= 0, got {max_age!r}.")
         if not alpha > 0:
             raise ValueError(f"alpha must be > 0, got {alpha!r}.")
+        if occluded not in ("hold", "follow"):
+            raise ValueError(f"occluded must be 'hold' or 'follow', got {occluded!r}.")
+        if not follow_radius > 0:
+            raise ValueError(f"follow_radius must be > 0, got {follow_radius!r}.")
+        if occluded == "follow" and max_age == 0:
+            raise ValueError(
+                "occluded='follow' moves held entities, but max_age=0 holds none: set max_age "
+                "to the steps an occluded object may stay hidden."
+            )
         if where_dims not in (1, 2, 3, 4):
             raise ValueError(
                 f"where_dims must be 1..4 (of where's x, y, sx, sy), got {where_dims}."
@@ -202,6 +227,7 @@ class SlotEntities(Transform):
         super().__init__(in_keys=[slots_key], out_keys=out)
         self.num_entities = num_entities
         self.alpha, self.max_age, self.where_dims = float(alpha), max_age, where_dims
+        self.occluded, self.follow_radius = occluded, float(follow_radius)
         self.include_what, self.include_embedding = include_what, include_embedding
         self.min_reid_rate, self.reid_check_after = float(min_reid_rate), int(reid_check_after)
         self.on_low_reid = on_low_reid
@@ -283,6 +309,7 @@ class SlotEntities(Transform):
             p_state = state.new_zeros(m, n, f)
             p_present = torch.zeros(m, n, dtype=torch.bool, device=device)
             p_age = torch.zeros(m, n, dtype=torch.long, device=device)
+            p_anchor = torch.full((m, n), -1, dtype=torch.long, device=device)
         else:
             if prev.shape[-1] != n:
                 raise ValueError(
@@ -293,6 +320,9 @@ class SlotEntities(Transform):
             p_state = prev["state"].float().reshape(m, n, f)
             p_present = prev["present"].bool().reshape(m, n)
             p_age = prev["age"].reshape(m, n)
+            if self.occluded == "follow":
+                p_anchor = prev["anchor"].reshape(m, n)
+                p_offset = prev["offset"].float().reshape(m, n, -1)
         dist = torch.cdist(p_what, what)  # [M, N, K]
         allowed = p_present.unsqueeze(-1) & present.unsqueeze(-2) & (dist < self.alpha)
         assign = _greedy_match(torch.where(allowed, dist, torch.full_like(dist, float("inf"))))
@@ -318,6 +348,13 @@ class SlotEntities(Transform):
         keep = out_present.unsqueeze(-1)
         out_what, out_state = out_what * keep, out_state * keep
         out_age = torch.where(held, p_age + 1, torch.zeros_like(p_age))
+        follow = {}
+        if self.occluded == "follow":
+            if prev is None:
+                p_offset = state.new_zeros(m, n, min(self.where_dims, 2))
+            out_state, follow = self._follow(
+                p_state, p_present, p_age, p_anchor, p_offset, matched, held, out_state
+            )
         if prev is not None and m:
             seen_prev = int(present.sum())
             self._count(int(matched.sum()), seen_prev)
@@ -329,11 +366,38 @@ class SlotEntities(Transform):
                 "seen": from_slot.reshape(*batch, n),
                 "age": out_age.reshape(*batch, n),
                 "slot": source.reshape(*batch, n),
+                **{k: v.reshape(*batch, n, *v.shape[2:]) for k, v in follow.items()},
             },
             batch_size=[*batch, n],
             device=slots.device,
         )
         return out
+
+    def _follow(self, p_state, p_present, p_age, p_anchor, p_offset, matched, held, out_state):
+        """Move held entities with their anchor (``occluded="follow"``); all ``[M, N, ...]``."""
+        m, n = matched.shape
+        pos = p_offset.shape[-1]
+        # an entity that vanished now follows the nearest entity seen then and re-identified now
+        vanished = held & (p_age == 0)
+        candidate = p_present & (p_age == 0) & matched  # [M, N]
+        gap = torch.cdist(p_state[..., :pos], p_state[..., :pos])  # [M, N (held), N (anchor)]
+        eye = torch.eye(n, dtype=torch.bool, device=gap.device)
+        ok = candidate.unsqueeze(-2) & ~eye & (gap <= self.follow_radius)
+        gap = torch.where(ok, gap, torch.full_like(gap, float("inf")))
+        nearest_gap, nearest = gap.min(-1)
+        found = vanished & torch.isfinite(nearest_gap)
+        rows = torch.arange(m, device=gap.device).unsqueeze(-1)
+        new_offset = p_state[..., :pos] - p_state[rows, nearest, :pos]
+        anchor = torch.where(found, nearest, torch.where(held & (p_age > 0), p_anchor, -1))
+        offset = torch.where(found.unsqueeze(-1), new_offset, p_offset)
+        offset = offset * held.unsqueeze(-1)
+        # follow only an anchor that is the same object now (re-identified, not a new one)
+        a = anchor.clamp_min(0)
+        live = held & (anchor >= 0) & matched.gather(1, a)
+        moved = out_state[rows, a, :pos] + offset
+        out_state = out_state.clone()
+        out_state[..., :pos] = torch.where(live.unsqueeze(-1), moved, out_state[..., :pos])
+        return out_state, {"anchor": anchor, "offset": offset}
 
     def state_dim_of(self, slots: TensorDictBase) -> int:
         """F, the entity state size, for these slots."""
@@ -436,6 +500,10 @@ class SlotEntities(Transform):
             shape=shape,
             device=device,
         )
+        if self.occluded == "follow":
+            entities = observation_spec[self.out_key]
+            entities["anchor"] = Unbounded(shape, dtype=torch.long, device=device)
+            entities["offset"] = Unbounded((*shape, min(self.where_dims, 2)), device=device)
         if self.observation_key is not None:
             observation_spec[self.observation_key] = Unbounded(
                 (*batch, n * (len(ENTITY_FLAGS) + f)), device=device
@@ -445,7 +513,7 @@ class SlotEntities(Transform):
     def extra_repr(self) -> str:
         return (
             f"num_entities={self.num_entities}, alpha={self.alpha}, max_age={self.max_age}, "
-            f"where_dims={self.where_dims}"
+            f"occluded={self.occluded!r}, where_dims={self.where_dims}"
         )
 
 
