@@ -296,11 +296,30 @@ def influence_detection_other_seeds() -> list[str]:
 
 def influence_detection_slots(name: str = "influence_detection_slots.json") -> list[str]:
     """CAI from pixels (``benchmarks/influence_detection_slots.py``): the same CAI on the true
-    puck states and on the committed encoder's slots, per number of pucks."""
+    puck states and on the committed encoder's slots, per number of pucks; then each variant in
+    ``influence_detection_slots/`` (options that differ from the main run)."""
     data = _load(name)
     if data is None:
         return []
+    lines = _slots_table(data, name, "**CAI from pixels** (MultiObjectRearrange push with control "
+                         f"labels; the encoder `{data.get('encoder', '-')}`; ")  # fmt: skip
+    base = data.get("config", {})
+    for path in sorted((RESULTS / "influence_detection_slots").glob("*.json")):
+        variant = _load(path.relative_to(RESULTS).as_posix())
+        config = variant.get("config", {})
+        changed = ", ".join(
+            f"`{k}` {config[k]}" for k in sorted(config) if config[k] != base.get(k)
+        )
+        lines += _slots_table(
+            variant,
+            path.relative_to(RESULTS).as_posix(),
+            f"**CAI from pixels, variant `{path.stem}`** (options that differ from the run "
+            f"above: {changed or 'none'}; ",
+        )
+    return lines
 
+
+def _slots_table(data: dict, name: str, title: str) -> list[str]:
     def auc_ap(m: dict | None) -> str:
         if not m or m.get("auc") is None:
             return (m or {}).get("note", "-")
@@ -312,16 +331,17 @@ def influence_detection_slots(name: str = "influence_detection_slots.json") -> l
         rows.append(
             f"| {n} | {auc_ap(r.get('state'))} | {auc_ap(r.get('slots'))} | "
             f"{auc_ap(r.get('slots_where_puck_seen'))} | "
+            f"{auc_ap(r.get('slots_where_puck_held'))} | "
             f"{_fmt((r.get('coverage') or {}).get('puck_entity_seen'))} | "
             f"{_fmt(timing.get('total_ms'), '.1f')} |"
         )
     return [
-        f"**CAI from pixels** (MultiObjectRearrange push with control labels; the encoder "
-        f"`{data.get('encoder', '-')}`; `benchmarks/results/{name}`), {_run(data)}:",
+        f"{title}`benchmarks/results/{name}`), {_run(data)}:",
         "",
         "| pucks | AUC / AP, true state | AUC / AP, slots | AUC / AP, slots where the puck is "
-        "seen | share of steps the puck is seen | encode + score (ms / frame) |",
-        "|---|---|---|---|---|---|",
+        "seen | AUC / AP, slots where it is hidden | share of steps the puck is seen | "
+        "encode + score (ms / frame) |",
+        "|---|---|---|---|---|---|---|",
         *rows,
         "",
     ]
