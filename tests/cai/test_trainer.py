@@ -57,6 +57,13 @@ def _trainer(env_spec, *, schedule, sampler=None, seed=0, **kwargs):
     )
 
 
+def _every_episode(warmup: int) -> CAISchedule:
+    """A training call after every episode from ``warmup`` on, one step per new transition."""
+    return CAISchedule(
+        warmup_episodes=warmup, train_every=1, episode_len=STEPS, multiplier_initial=1, multiplier=1
+    )
+
+
 @pytest.fixture(scope="module")
 def action_spec():
     env = make_env("FetchPush")
@@ -126,9 +133,7 @@ def test_recent_share_of_model_batches(episodes, action_spec):
 
 
 def test_priorities_reach_the_sampler(episodes, action_spec):
-    schedule = CAISchedule(
-        warmup_episodes=2, train_every=1, episode_len=STEPS, multiplier_initial=1, multiplier=1
-    )
+    schedule = _every_episode(warmup=2)
     cai = _trainer(
         action_spec,
         schedule=schedule,
@@ -142,19 +147,22 @@ def test_priorities_reach_the_sampler(episodes, action_spec):
     assert torch.allclose(cai.replay_buffer.sampler.scores[:n], stored["cai_score"].reshape(-1))
 
 
+def _restore_into(b, a):
+    """``b`` takes ``a``'s buffer and, through a file as a checkpoint goes, its state."""
+    b.replay_buffer.extend(a.replay_buffer.storage[:].clone())
+    buffer = io.BytesIO()
+    torch.save(a.state_dict(), buffer)
+    buffer.seek(0)
+    b.load_state_dict(torch.load(buffer, weights_only=False))
+
+
 def test_state_dict_resumes_identically(episodes, action_spec):
-    schedule = CAISchedule(
-        warmup_episodes=1, train_every=1, episode_len=STEPS, multiplier_initial=1, multiplier=1
-    )
+    schedule = _every_episode(warmup=1)
     a = _trainer(action_spec, schedule=schedule, seed=3)
     for ep in episodes[:2]:
         a.extend(ep)
     b = _trainer(action_spec, schedule=schedule, seed=4)  # other init and RNG
-    b.replay_buffer.extend(a.replay_buffer.storage[:].clone())
-    buffer = io.BytesIO()  # through a file, as a checkpoint goes
-    torch.save(a.state_dict(), buffer)
-    buffer.seek(0)
-    b.load_state_dict(torch.load(buffer, weights_only=False))
+    _restore_into(b, a)
     a.train(20)
     b.train(20)
     for pa, pb in zip(a.loss_module.parameters(), b.loss_module.parameters()):
@@ -164,9 +172,7 @@ def test_state_dict_resumes_identically(episodes, action_spec):
 
 def test_partial_rescores_touch_only_the_latest_episodes(episodes, action_spec):
     """rescore_latest_episodes=2, full_rescore_every=2: calls 1 and 3 full, call 2 partial."""
-    schedule = CAISchedule(
-        warmup_episodes=2, train_every=1, episode_len=STEPS, multiplier_initial=1, multiplier=1
-    )
+    schedule = _every_episode(warmup=2)
     cai = _trainer(
         action_spec,
         schedule=schedule,
@@ -212,11 +218,7 @@ def test_partial_rescore_window_resumes(episodes, action_spec):
     for ep in episodes[:3]:
         a.extend(ep)
     b = _trainer(action_spec, **kwargs)
-    b.replay_buffer.extend(a.replay_buffer.storage[:].clone())
-    buffer = io.BytesIO()
-    torch.save(a.state_dict(), buffer)
-    buffer.seek(0)
-    b.load_state_dict(torch.load(buffer, weights_only=False))
+    _restore_into(b, a)
     b.scorer.generator.set_state(a.scorer.generator.get_state())  # the example saves it apart
     assert torch.equal(torch.cat([i for i, _ in b._latest]), torch.arange(STEPS, 3 * STEPS))
     for cai in (a, b):
