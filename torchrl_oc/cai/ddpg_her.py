@@ -189,8 +189,8 @@ class Config:
     cai_rescore_latest_episodes: int = 0
     """after a CAI model training call, rescore only the latest this many episodes, except on
     every --cai-full-rescore-every-th call (the first included); 0: the whole buffer after
-    every call (the authors' released configs). Ours, an option of the authors' trainer: it
-    cuts the rescoring cost, older episodes keep stale scores"""
+    every call, as the authors' released configs do (their trainer has the option, unused). It
+    cuts the rescoring cost; older episodes keep stale scores"""
     cai_full_rescore_every: int = 1
     """with --cai-rescore-latest-episodes: every this-many-th training call rescores the whole
     buffer"""
