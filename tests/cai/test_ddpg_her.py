@@ -111,6 +111,22 @@ def test_training_and_scoring_precision(native_bf16, flags, train, score, tmp_pa
     assert agent.policy.scorer.autocast_dtype == score
 
 
+@pytest.mark.parametrize("variant, expected", [("all", 2), ("act", 2), ("intrinsic", 4)])
+def test_default_model_schedule_is_the_release_config_of_the_variant(variant, expected, tmp_path):
+    """Without --cai-multiplier, CAI-all and CAI-act take x2 (pickandplace_cai_all.gin and
+    pickandplace_cai_active.gin set none), intrinsic x4; an explicit multiplier wins."""
+    small = [a for a in SMALL if a not in ("--cai-multiplier", "0.1")]
+    env = make_env("FetchPush")
+    for flags, multiplier in (([], expected), (["--cai-multiplier", "0.25"], 0.25)):
+        cfg = ddpg_her.parse_config(
+            [*small, "--variant", variant, *flags, "--logdir", str(tmp_path)]
+        )
+        agent = ddpg_her.Agent(cfg, env)
+        assert agent.cai.schedule.multiplier == multiplier
+        assert agent.cai.schedule.multiplier_initial == 0.25
+    env.close()
+
+
 def test_bad_precision_is_refused():
     for flag in ("--cai-precision", "--cai-score-precision"):
         with pytest.raises(SystemExit):

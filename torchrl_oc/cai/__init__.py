@@ -11,7 +11,7 @@ from torchrl_oc.cai.kl import (
     variational_kl_to_mixture,
 )
 from torchrl_oc.cai.sampler import CAIPrioritizedSampler
-from torchrl_oc.cai.schedule import CAISchedule
+from torchrl_oc.cai.schedule import RELEASE_MULTIPLIERS, CAISchedule
 from torchrl_oc.cai.scorer import CAIScorer
 from torchrl_oc.cai.trainer import CAITrainer, NonFiniteError
 from torchrl_oc.cai.training import fit_transition_model
@@ -26,6 +26,7 @@ __all__ = [
     "CAITrainer",
     "CausalActionExploration",
     "NonFiniteError",
+    "RELEASE_MULTIPLIERS",
     "fit_transition_model",
     "gaussian_entropy",
     "kl_to_mixture",

@@ -53,7 +53,7 @@ from torchrl_oc.cai.bonus import CAIRewardBonus
 from torchrl_oc.cai.diagnostics import CAICallDiagnostics, load_or_make_held_out
 from torchrl_oc.cai.exploration import CausalActionExploration
 from torchrl_oc.cai.sampler import CAIPrioritizedSampler
-from torchrl_oc.cai.schedule import CAISchedule
+from torchrl_oc.cai.schedule import RELEASE_MULTIPLIERS, CAISchedule
 from torchrl_oc.cai.scorer import CAIScorer
 from torchrl_oc.cai.trainer import CAITrainer, NonFiniteError
 from torchrl_oc.collectors import resolve_collector
@@ -181,7 +181,8 @@ class Config:
     cai_samples: int = 32
     """K, candidate actions of the CAI estimator"""
     cai_multiplier: float = -1.0
-    """model steps per new transition; -1: the paper's (2, or 4 with act)"""
+    """model steps per new transition after the first call; -1: the authors' released config
+    of the variant (2, or 4 for intrinsic; RELEASE_MULTIPLIERS)"""
     cai_multiplier_initial: float = 8.0
     """model steps per transition at the first training call"""
     cai_train_every: int = 100
@@ -380,8 +381,7 @@ class Agent:
                 autocast_dtype=score_dtype,
                 seed=cfg.seed,
             )
-            active = v in ("act", "all")
-            multiplier = cfg.cai_multiplier if cfg.cai_multiplier >= 0 else (4 if active else 2)
+            multiplier = cfg.cai_multiplier if cfg.cai_multiplier >= 0 else RELEASE_MULTIPLIERS[v]
             self.cai = CAITrainer(
                 TransitionModelLoss(model, target_scale=50.0),
                 scorer,
@@ -400,7 +400,7 @@ class Agent:
                 progress=cfg.progress,
                 seed=cfg.seed,
             )
-            if active:
+            if v in ("act", "all"):
                 explorer_scorer = CAIScorer(
                     model,
                     act_spec,

@@ -4,7 +4,18 @@ from __future__ import annotations
 
 import dataclasses
 
-__all__ = ["CAISchedule"]
+__all__ = ["CAISchedule", "RELEASE_MULTIPLIERS"]
+
+RELEASE_MULTIPLIERS: dict[str, float] = {
+    "prio": 2,  # experiments/2-prioritization/pickandplace_cai_prio.gin (defaults)
+    "bonus": 2,  # experiments/3-exploration/pickandplace_cai_bonus.gin (defaults)
+    "act": 2,  # experiments/3-exploration/pickandplace_cai_active.gin (defaults)
+    "all": 2,  # experiments/4-other/pickandplace_cai_all.gin (defaults)
+    "active+bonus": 4,  # experiments/3-exploration/pickandplace_cai_active+bonus.gin
+    "intrinsic": 4,  # experiments/3-exploration/pickandplace_cai_intrinsic.gin
+}
+"""Model steps per new transition after the first call (``multiplier_start`` and
+``multiplier_interm``) in martius-lab/cid-in-rl's FetchPickAndPlace config of each CAI variant."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -19,8 +30,9 @@ class CAISchedule:
     ``multiplier_initial`` at the first call, ``multiplier`` until ``recent_from``, then
     ``multiplier`` with a share ``p_recent`` of every batch drawn from the latest ``train_every``
     episodes until ``end_from``, then ``multiplier_end`` (still with the recent share), and no
-    training from ``stop_after`` on. The reference uses ``multiplier=2``, or 4 with causal action
-    exploration (:meth:`reference`).
+    training from ``stop_after`` on. The released configs keep ``multiplier=2`` for every
+    variant except active exploration with the bonus and the intrinsic-only run, which use 4
+    (:meth:`reference`, :data:`RELEASE_MULTIPLIERS`).
 
     Args:
         warmup_episodes (int): episodes stored before the first training call. Defaults to 200.
@@ -36,11 +48,11 @@ class CAISchedule:
             Defaults to 0.25.
 
     Examples:
-        >>> schedule = CAISchedule.reference(active_exploration=True)
+        >>> schedule = CAISchedule.reference("all")
         >>> schedule.at(199), schedule.at(250), schedule.at(299), schedule.at(1299)
-        ((True, 40000, 0.0), (False, 0, 0.0), (True, 20000, 0.0), (True, 20000, 0.25))
+        ((True, 40000, 0.0), (False, 0, 0.0), (True, 10000, 0.0), (True, 10000, 0.25))
         >>> schedule.total_steps(3000)
-        600000
+        320000
     """
 
     warmup_episodes: int = 200
@@ -66,9 +78,21 @@ class CAISchedule:
             raise ValueError(f"p_recent must be in [0, 1), got {self.p_recent!r}.")
 
     @classmethod
-    def reference(cls, active_exploration: bool = False, **overrides) -> CAISchedule:
-        """The paper's schedule: multiplier 2, or 4 with causal action exploration."""
-        overrides.setdefault("multiplier", 4 if active_exploration else 2)
+    def reference(cls, variant: str = "all", **overrides) -> CAISchedule:
+        """The released schedule of a CAI variant, with ``overrides`` on top.
+
+        Args:
+            variant (str): a key of :data:`RELEASE_MULTIPLIERS` (``"prio"``, ``"bonus"``,
+                ``"act"``, ``"all"``, ``"active+bonus"`` or ``"intrinsic"``). Defaults to
+                ``"all"``.
+            **overrides: any field, e.g. ``warmup_episodes`` or ``multiplier``.
+        """
+        if variant not in RELEASE_MULTIPLIERS:
+            raise ValueError(
+                f"unknown CAI variant {variant!r} for the released schedule; "
+                f"use one of {sorted(RELEASE_MULTIPLIERS)}, or build CAISchedule(...) directly."
+            )
+        overrides.setdefault("multiplier", RELEASE_MULTIPLIERS[variant])
         return cls(**overrides)
 
     def at(self, episode: int) -> tuple[bool, int, float]:
