@@ -52,7 +52,7 @@ import torch
 from torch import nn
 
 from torchrl_oc.metrics import fg_ari, mbo, video_fg_ari
-from torchrl_oc.modules import load_slot_model
+from torchrl_oc.modules import SlotAttention, load_slot_model
 from torchrl_oc.slot_training import (
     SlotTrainConfig,
     background_image,
@@ -248,6 +248,12 @@ def main(argv=None) -> dict:
     p.add_argument("--steps", type=int, default=2000)
     p.add_argument("--lr", type=float, default=4e-4)
     p.add_argument("--num-slots", type=int, default=10)
+    p.add_argument(
+        "--slot-attention",
+        choices=SlotAttention.STYLES,
+        default="locatello",
+        help="Slot Attention's module settings (videosaur: the authors' release)",
+    )
     p.add_argument("--fg-fraction", type=float, default=0.5)
     p.add_argument("--eval-every", type=int, default=250)
     p.add_argument("--seed", type=int, default=0)
@@ -274,6 +280,7 @@ def main(argv=None) -> dict:
         patch_size=args.patch_size, vit_dim=f_train.shape[-1], vit_depth=1, vit_heads=1, decoder_hidden=args.decoder_hidden,
         decoder_layers=args.decoder_layers, batch_size=16, lr=args.lr, warmup_steps=200, total_steps=args.steps,
         fg_fraction=args.fg_fraction, seed=args.seed, precision="fp32",
+        slot_attention=args.slot_attention,
     )  # fmt: skip
     torch.manual_seed(cfg.seed)
     size = train["pixels"].shape[-2]

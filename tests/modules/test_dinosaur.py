@@ -101,3 +101,15 @@ def test_in_the_slot_encoder_transform(tmp_path, frames):
     torch.testing.assert_close(slots["what"], slot_what(slots["mask"], pixels, hard=True))
     with pytest.raises(ValueError, match="holds a Dinosaur but architecture='SlotAutoencoder'"):
         SlotEncoderTransform.from_checkpoint(path, architecture="SlotAutoencoder")
+
+
+def test_videosaur_slot_attention_style_round_trips_through_a_checkpoint(tmp_path, frames):
+    torch.manual_seed(5)
+    model = _model(slot_attention_style="videosaur").eval()
+    assert model.slot_attention.gru_state == "normed"
+    loaded, meta = load_slot_model(save_slot_model(tmp_path / "dinosaur.pt", model))
+    assert meta["build_kwargs"]["slot_attention_style"] == "videosaur"
+    assert loaded.slot_attention.gru_state == "normed"
+    x = frames.permute(0, 3, 1, 2).float() / 255
+    init = torch.randn(8, 4, 16)
+    torch.testing.assert_close(loaded(x, init).recon_features, model(x, init).recon_features)

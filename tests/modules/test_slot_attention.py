@@ -139,3 +139,43 @@ def test_learned_queries_round_trip_through_a_checkpoint(tmp_path):
     loaded, meta = load_slot_model(path)
     assert meta["build_kwargs"]["slot_init"] == "learned"
     assert torch.equal(loaded.slot_attention.slots_init, model.slot_attention.slots_init)
+
+
+def test_normed_gru_state_is_one_iteration_by_hand():
+    """gru_state="normed": the GRU updates the LayerNorm-ed slots (martius-lab/videosaur)."""
+    sa = _sa(num_iterations=1, gru_state="normed")
+    raw = _sa(num_iterations=1)
+    raw.load_state_dict(sa.state_dict())  # the same weights, only the GRU state differs
+    inputs, slots = torch.randn(2, 5, 6), torch.randn(2, 4, 8)
+    x = sa.norm_inputs(inputs)
+    normed = sa.norm_slots(slots)
+    logits = sa.to_q(normed) @ (sa.to_k(x) * sa.dim**-0.5).transpose(1, 2)
+    weights = logits.softmax(-2) + sa.eps
+    updates = (weights / weights.sum(-1, keepdim=True)) @ sa.to_v(x)
+    expected = sa.gru(updates.reshape(-1, 8), normed.reshape(-1, 8)).reshape(2, 4, 8)
+    expected = expected + sa.mlp(sa.norm_mlp(expected))
+    torch.testing.assert_close(sa(inputs, slots)[0], expected)
+    assert not torch.allclose(raw(inputs, slots)[0], expected)
+
+
+def test_init_std_and_the_videosaur_style():
+    sa = SlotAttention(4, 16, init_std=0.1)
+    assert torch.equal(sa.slots_mu, torch.zeros(1, 1, 16))
+    torch.testing.assert_close(sa.slots_log_sigma.exp(), torch.full((1, 1, 16), 0.1))
+    draws = sa.sample_slots((2000,), generator=torch.Generator().manual_seed(0))
+    assert abs(draws.std().item() - 0.1) < 0.005
+    queries = SlotAttention(64, 16, init="learned", init_std=0.1).slots_init
+    assert abs(queries.std().item() - 0.1) < 0.02
+    authors = SlotAttention.build(4, 16, input_dim=6, style="videosaur", num_iterations=2)
+    assert (authors.mlp[0].out_features, authors.gru_state, authors.num_iterations) == (
+        64, "normed", 2
+    )  # fmt: skip
+    torch.testing.assert_close(authors.slots_log_sigma.exp(), torch.full((1, 1, 16), 0.25))
+    default = SlotAttention.build(4, 16)
+    assert (default.mlp[0].out_features, default.gru_state) == (32, "raw")
+    with pytest.raises(ValueError, match="unknown Slot Attention style 'slate'"):
+        SlotAttention.build(4, 16, style="slate")
+    with pytest.raises(ValueError, match="gru_state must be 'raw' or 'normed'"):
+        SlotAttention(4, 16, gru_state="layernorm")
+    with pytest.raises(ValueError, match="init_std must be a positive float"):
+        SlotAttention(4, 16, init_std=0.0)

@@ -120,6 +120,8 @@ def test_patch_weights_follow_the_pixel_weighting():
         (dict(model="dinosaur", slot_init="gaussian", mae_mask_ratio=1.0), "mae_mask_ratio"),
         (dict(model="video", slot_init="gaussian", clip_length=1), "clip_length"),
         (dict(model="video", slot_init="gaussian", slot_dim=30), "slot_dim divisible by 4"),
+        (dict(model="dinosaur", slot_init="gaussian", slot_attention="slate"), "unknown slot_att"),
+        (dict(model="pixel", slot_attention="videosaur"), "is for model dinosaur or video"),
     ],
 )
 def test_bad_vit_configs(kw, match):

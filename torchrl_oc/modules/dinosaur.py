@@ -132,6 +132,7 @@ class Dinosaur(nn.Module):
         vit_checkpoint: str | os.PathLike | None = None,
         decoder_hidden: Sequence[int] = (256, 256, 256),
         num_iterations: int = 3,
+        slot_attention_style: Literal["locatello", "videosaur"] = "locatello",
     ) -> Dinosaur:
         """A DINOSAUR model around a small timm ViT.
 
@@ -150,6 +151,8 @@ class Dinosaur(nn.Module):
                 MAE pre-training on the env's frames). Defaults to a random ViT.
             decoder_hidden (sequence of int): MLP decoder widths. Defaults to (256, 256, 256).
             num_iterations (int): Slot Attention iterations. Defaults to 3.
+            slot_attention_style (str): ``"locatello"`` or ``"videosaur"``, the authors'
+                module settings (:meth:`SlotAttention.build`). Defaults to ``"locatello"``.
 
         Returns:
             Dinosaur: the model. Its ``build_kwargs`` omit ``vit_checkpoint``: a slot checkpoint
@@ -165,7 +168,9 @@ class Dinosaur(nn.Module):
             features=features,
             checkpoint=vit_checkpoint,
         )
-        slot_attention = SlotAttention(num_slots, slot_dim, num_iterations=num_iterations)
+        slot_attention = SlotAttention.build(
+            num_slots, slot_dim, num_iterations=num_iterations, style=slot_attention_style
+        )
         model = cls(
             extractor,
             FeatureProjection(extractor.feature_dim, slot_dim),
@@ -189,6 +194,7 @@ class Dinosaur(nn.Module):
             "features": features,
             "decoder_hidden": tuple(decoder_hidden),
             "num_iterations": num_iterations,
+            "slot_attention_style": slot_attention_style,
         }
         return model
 

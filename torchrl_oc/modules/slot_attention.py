@@ -8,6 +8,7 @@ VideoSAUR (https://arxiv.org/abs/2306.04829).
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 import torch
@@ -54,6 +55,17 @@ class SlotAttention(nn.Module):
         eps (float): added to the attention before the mean over inputs. Defaults to 1e-8.
         init (str): ``"gaussian"`` (sampled initial slots, the paper's) or ``"learned"``
             (``num_slots`` learned queries, BO-QSA). Defaults to ``"gaussian"``.
+        init_std (float, optional): start of the initial slots' learned spread: with a value,
+            ``mu`` starts at 0 and ``sigma`` at ``init_std`` (the DINOSAUR / VideoSAUR code,
+            ``dim ** -0.5``), and learned queries start as ``N(0, init_std^2)``. Defaults to
+            xavier-uniform ``mu`` and ``log sigma`` (so ``sigma`` near 1), as Locatello et al.
+        gru_state (str): the GRU's hidden state: ``"raw"``, the slots as they were (Locatello et
+            al.), or ``"normed"``, the LayerNorm-ed slots that also make the queries (the
+            DINOSAUR / VideoSAUR code, martius-lab/videosaur ``modules/groupers.py``). Defaults
+            to ``"raw"``.
+
+    :meth:`build` with ``style="videosaur"`` sets the authors' DINOSAUR / VideoSAUR module
+    settings at once: MLP width ``4 * dim``, ``init_std = dim ** -0.5`` and ``gru_state="normed"``.
 
     Examples:
         >>> import torch
@@ -71,7 +83,46 @@ class SlotAttention(nn.Module):
         >>> bo = SlotAttention(num_slots=4, dim=16, input_dim=8, init="learned")
         >>> bool(torch.equal(bo.sample_slots((2,))[0], bo.sample_slots((2,))[1]))  # no draw
         True
+        >>> authors = SlotAttention.build(4, 16, input_dim=8, style="videosaur")
+        >>> authors.mlp[0].out_features, authors.gru_state, round(authors.slots_log_sigma.exp()[0, 0, 0].item(), 3)
+        (64, 'normed', 0.25)
     """
+
+    STYLES = ("locatello", "videosaur")
+    """The module settings :meth:`build` knows."""
+
+    @classmethod
+    def build(
+        cls,
+        num_slots: int,
+        dim: int,
+        input_dim: int | None = None,
+        *,
+        style: str = "locatello",
+        **kwargs,
+    ) -> SlotAttention:
+        """Slot Attention with the settings of ``style``, ``kwargs`` on top.
+
+        Args:
+            num_slots, dim, input_dim: as the constructor.
+
+        Keyword Args:
+            style (str): ``"locatello"`` (the constructor's defaults, Locatello et al. 2020) or
+                ``"videosaur"`` (the DINOSAUR / VideoSAUR release, martius-lab/videosaur
+                ``modules/groupers.py`` and ``initializers.py``: MLP width ``4 * dim``,
+                initial slots ``N(0, dim^-1)`` with learned mean and spread, GRU state the
+                LayerNorm-ed slots). Defaults to ``"locatello"``.
+            **kwargs: any constructor keyword, e.g. ``num_iterations``.
+        """
+        if style not in cls.STYLES:
+            raise ValueError(
+                f"unknown Slot Attention style {style!r}; choose one of {list(cls.STYLES)}."
+            )
+        if style == "videosaur":
+            kwargs.setdefault("mlp_hidden_dim", 4 * dim)
+            kwargs.setdefault("init_std", dim**-0.5)
+            kwargs.setdefault("gru_state", "normed")
+        return cls(num_slots, dim, input_dim, **kwargs)
 
     def __init__(
         self,
@@ -83,11 +134,20 @@ class SlotAttention(nn.Module):
         mlp_hidden_dim: int | None = None,
         eps: float = 1e-8,
         init: Literal["gaussian", "learned"] = "gaussian",
+        init_std: float | None = None,
+        gru_state: Literal["raw", "normed"] = "raw",
     ) -> None:
         super().__init__()
         if init not in ("gaussian", "learned"):
             raise ValueError(f"init must be 'gaussian' or 'learned', got {init!r}.")
+        if gru_state not in ("raw", "normed"):
+            raise ValueError(f"gru_state must be 'raw' or 'normed', got {gru_state!r}.")
+        if init_std is not None and not (
+            isinstance(init_std, (int, float)) and not isinstance(init_std, bool) and init_std > 0
+        ):
+            raise ValueError(f"init_std must be a positive float or None, got {init_std!r}.")
         self.init = init
+        self.gru_state = gru_state
         self.num_slots = _positive_int("num_slots", num_slots)
         self.dim = _positive_int("dim", dim)
         self.input_dim = _positive_int("input_dim", dim if input_dim is None else input_dim)
@@ -102,11 +162,18 @@ class SlotAttention(nn.Module):
 
         self.slots_mu = nn.Parameter(torch.empty(1, 1, dim))
         self.slots_log_sigma = nn.Parameter(torch.empty(1, 1, dim))
-        nn.init.xavier_uniform_(self.slots_mu)
-        nn.init.xavier_uniform_(self.slots_log_sigma)
+        if init_std is None:
+            nn.init.xavier_uniform_(self.slots_mu)
+            nn.init.xavier_uniform_(self.slots_log_sigma)
+        else:
+            nn.init.zeros_(self.slots_mu)
+            nn.init.constant_(self.slots_log_sigma, math.log(init_std))
         if init == "learned":
             self.slots_init = nn.Parameter(torch.empty(1, self.num_slots, dim))
-            nn.init.xavier_uniform_(self.slots_init)
+            if init_std is None:
+                nn.init.xavier_uniform_(self.slots_init)
+            else:
+                nn.init.normal_(self.slots_init, std=init_std)
 
         self.norm_inputs = nn.LayerNorm(self.input_dim)
         self.norm_slots = nn.LayerNorm(dim)
@@ -222,8 +289,9 @@ class SlotAttention(nn.Module):
             if queries_init is not None and self.training and i == self.num_iterations - 1:
                 # BO-QSA: gradients of the last iteration reach the queries straight through
                 slots = slots.detach() + queries_init - queries_init.detach()
-            previous = slots
-            queries = self.to_q(self.norm_slots(slots))  # [M, K, D]
+            normed = self.norm_slots(slots)
+            previous = normed if self.gru_state == "normed" else slots
+            queries = self.to_q(normed)  # [M, K, D]
             logits = torch.einsum("mkd,mnd->mkn", queries, keys)
             attention = logits.softmax(dim=-2)  # over slots
             weights = attention + self.eps

@@ -120,6 +120,7 @@ class VideoSlotModel(nn.Module):
         decoder_blocks: int = 2,
         decoder_hidden: Sequence[int] = (256, 256, 256),
         num_iterations: int = 2,
+        slot_attention_style: Literal["locatello", "videosaur"] = "locatello",
     ) -> VideoSlotModel:
         """A VideoSAUR-style model around a small timm ViT.
 
@@ -140,6 +141,8 @@ class VideoSlotModel(nn.Module):
             decoder_blocks (int): allocator blocks. Defaults to 2.
             decoder_hidden (sequence of int): rendering MLP widths. Defaults to (256, 256, 256).
             num_iterations (int): Slot Attention iterations per frame. Defaults to 2.
+            slot_attention_style (str): ``"locatello"`` or ``"videosaur"``, the authors'
+                module settings (:meth:`SlotAttention.build`). Defaults to ``"locatello"``.
 
         Returns:
             VideoSlotModel: the model; ``build_kwargs`` omit ``vit_checkpoint``.
@@ -158,7 +161,9 @@ class VideoSlotModel(nn.Module):
         model = cls(
             extractor,
             FeatureProjection(f, slot_dim),
-            SlotAttention(num_slots, slot_dim, num_iterations=num_iterations),
+            SlotAttention.build(
+                num_slots, slot_dim, num_iterations=num_iterations, style=slot_attention_style
+            ),
             SlotMixerDecoder(
                 slot_dim,
                 n + f,
@@ -193,6 +198,7 @@ class VideoSlotModel(nn.Module):
             "decoder_blocks": decoder_blocks,
             "decoder_hidden": tuple(decoder_hidden),
             "num_iterations": num_iterations,
+            "slot_attention_style": slot_attention_style,
         }
         return model
 

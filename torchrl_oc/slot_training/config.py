@@ -12,6 +12,7 @@ from typing import Any, Literal
 
 import tyro
 
+from torchrl_oc.modules.slot_attention import SlotAttention
 from torchrl_oc.utils.cli import parse_dataclass
 from torchrl_oc.utils.precision import check_precision
 
@@ -63,6 +64,10 @@ class SlotTrainConfig:
     slot_init: Literal["gaussian", "learned"] = "learned"
     """initial slots: ``gaussian`` (sampled, Slot Attention) or ``learned`` (K learned queries,
     BO-QSA: the grouping then does not depend on a draw)."""
+    slot_attention: Literal["locatello", "videosaur"] = "locatello"
+    """dinosaur / video: Slot Attention's module settings, ``locatello`` (Locatello et al.) or
+    ``videosaur`` (the authors' DINOSAUR / VideoSAUR code: MLP 4x the slot size, initial slots
+    N(0, 1 / slot_dim), GRU state the LayerNorm-ed slots; ``SlotAttention.build``)."""
     batch_size: int = 16
     """images per step."""
     lr: float = 1e-3
@@ -131,8 +136,18 @@ class SlotTrainConfig:
         check_precision(self.precision)
         if self.slot_init not in ("gaussian", "learned"):
             raise ValueError(f"unknown slot_init {self.slot_init!r}; choose gaussian or learned.")
+        if self.slot_attention not in SlotAttention.STYLES:
+            raise ValueError(
+                f"unknown slot_attention {self.slot_attention!r}; choose one of "
+                f"{list(SlotAttention.STYLES)}."
+            )
         if self.model in ("dinosaur", "video"):
             self._check_vit()
+        elif self.slot_attention != "locatello":
+            raise ValueError(
+                f"slot_attention={self.slot_attention!r} is for model dinosaur or video; the "
+                "pixel models take the default (--slot-attention locatello)."
+            )
         if self.decoder not in ("pixel_mlp", "broadcast8", "mean_colour"):
             raise ValueError(
                 f"unknown decoder {self.decoder!r}; choose pixel_mlp, broadcast8 or mean_colour."

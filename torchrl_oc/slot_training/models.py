@@ -53,6 +53,7 @@ def build_slot_model(
             decoder_blocks=cfg.mixer_blocks,
             decoder_hidden=(cfg.decoder_hidden,) * cfg.decoder_layers,
             num_iterations=cfg.num_iterations,
+            slot_attention_style=cfg.slot_attention,
         )
     if cfg.model == "dinosaur":
         return Dinosaur.build(
@@ -67,6 +68,7 @@ def build_slot_model(
             vit_checkpoint=vit_checkpoint,
             decoder_hidden=(cfg.decoder_hidden,) * cfg.decoder_layers,
             num_iterations=cfg.num_iterations,
+            slot_attention_style=cfg.slot_attention,
         )
     if cfg.decoder == "mean_colour":
         return SlotSegmenter.build(
