@@ -49,24 +49,52 @@ class _ParserShim:
 def load_presets(directory: str | Path) -> dict[str, dict[str, Any]]:
     """Read every ``NAME.json`` in ``directory`` as the preset ``NAME``.
 
-    Each file holds ``{"description": "...", "config": {field: value, ...}}``.
+    Each file holds ``{"description": "...", "config": {field: value, ...}}``, and optionally
+    ``"base": "OTHER"``: the preset is then ``OTHER``'s config with its own fields on top (one
+    setting changed against a headline preset, without copying the rest). The returned
+    ``config`` is the resolved one, and ``base`` is kept.
+
+    Raises:
+        ValueError: a file of another shape, an unknown base, or bases that form a cycle.
 
     Examples:
         >>> import json, tempfile
         >>> folder = Path(tempfile.mkdtemp())
         >>> _ = (folder / "short.json").write_text(json.dumps({"description": "d", "config": {"steps": 2}}))
-        >>> load_presets(folder)["short"]["config"]
-        {'steps': 2}
+        >>> _ = (folder / "shorter.json").write_text(
+        ...     json.dumps({"description": "e", "base": "short", "config": {"seed": 1}}))
+        >>> load_presets(folder)["short"]["config"], load_presets(folder)["shorter"]["config"]
+        ({'steps': 2}, {'steps': 2, 'seed': 1})
     """
-    presets = {}
+    raw = {}
     for path in sorted(Path(directory).glob("*.json")):
         data = json.loads(path.read_text())
-        if not isinstance(data, dict) or not isinstance(data.get("config"), dict):
+        if (
+            not isinstance(data, dict)
+            or not isinstance(data.get("config"), dict)
+            or not isinstance(data.get("base", ""), str)
+        ):
             raise ValueError(
                 f"preset file {path} must hold {{'description': str, 'config': {{field: value}}}}"
+                " and optionally 'base': the name of another preset"
             )
-        presets[path.stem] = data
-    return presets
+        raw[path.stem] = data
+
+    def resolve(name: str, chain: tuple[str, ...]) -> dict[str, Any]:
+        data = raw[name]
+        base = data.get("base")
+        if base is None:
+            return dict(data["config"])
+        if base not in raw:
+            raise ValueError(
+                f"preset {name!r} has base {base!r}, which is not a preset in {directory}; "
+                f"known: {', '.join(sorted(raw))}"
+            )
+        if base in chain:
+            raise ValueError(f"presets {' -> '.join((*chain, base))} form a cycle of bases")
+        return {**resolve(base, (*chain, base)), **data["config"]}
+
+    return {name: {**data, "config": resolve(name, (name,))} for name, data in raw.items()}
 
 
 def split_preset(argv: list[str]) -> tuple[str | None, list[str]]:
