@@ -113,6 +113,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     )  # fmt: skip
     p.add_argument("--follow-radius", type=float, default=0.3, help="SlotEntities, with follow")
     p.add_argument(
+        "--anchor", choices=["entity", "hand"], default="entity",
+        help="with --occluded follow: a hidden puck moves with the nearest re-identified entity "
+        "(entity), or with the gripper's image position from the robot's own sensing (hand: "
+        "MultiObjectRearrangeEnv.image_coordinates of the grip site)",
+    )  # fmt: skip
+    p.add_argument(
         "--targets", choices=["seen", "present"], default="seen",
         help="slot model targets: entities seen at t+1, or also held ones (with --occluded "
         "follow: the occluder's motion)",
@@ -126,7 +132,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     )
     p.add_argument("--out", type=Path, default=OUT)
     p.add_argument("--no-progress", action="store_true")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if args.anchor == "hand" and args.occluded != "follow":
+        p.error("--anchor hand is the point hidden pucks follow: add --occluded follow")
+    return args
 
 
 class ScriptedPush:
@@ -301,9 +310,14 @@ def metrics(scores: torch.Tensor, labels: torch.Tensor, mask: torch.Tensor | Non
 
 
 def time_per_frame(
-    encoder, entities: SlotEntities, scorer: CAIScorer, pixels: torch.Tensor
+    encoder,
+    entities: SlotEntities,
+    scorer: CAIScorer,
+    pixels: torch.Tensor,
+    anchors: torch.Tensor | None = None,
 ) -> dict:
-    """Encode + track + score, one frame at a time (as an agent acting would)."""
+    """Encode + track + score, one frame at a time (as an agent acting would); ``anchors``
+    ``[T, 2]``: the anchor point of each frame, for ``SlotEntities(anchor_key=...)``."""
     enc_t, track_t, score_t = [], [], []
     prev = None
     with torch.no_grad():
@@ -312,7 +326,11 @@ def time_per_frame(
             t0 = time.perf_counter()
             slots = encoder.encode(frame)
             t1 = time.perf_counter()
-            ent = entities.track(prev, slots)
+            points = ()
+            if anchors is not None and prev is not None:
+                j = i % pixels.shape[0]
+                points = (anchors[j - 1], anchors[j])
+            ent = entities.track(prev, slots, *points)
             obs = entity_observation(ent["state"], ent["present"], ent["age"], entities.max_age)
             t2 = time.perf_counter()
             scorer.score(obs)
@@ -369,10 +387,19 @@ def run(n: int, args, encoder, env_kwargs) -> tuple[dict, dict]:
             torch.save([part.select(*keys) for part in (train, val, test)], encoded)
     encode_s = time.perf_counter() - t0
     n_ent = n + 1 + args.extra_entities
+    anchor_key = None
+    if args.anchor == "hand":
+        anchor_key = "hand_where"
+        camera = make_env("MultiObjectRearrange", n_objects=n, mode="push", **env_kwargs)
+        for part in (train, val, test):
+            for prefix in ((), ("next",)):
+                grip = part[(*prefix, "observation")][..., :3]
+                part[(*prefix, anchor_key)] = camera.image_coordinates(grip)
+        camera.close()
     entities = SlotEntities(
         num_entities=n_ent, alpha=args.alpha, max_age=args.max_age, where_dims=4,
         include_what=True, min_reid_rate=0.0, occluded=args.occluded,
-        follow_radius=args.follow_radius,
+        follow_radius=args.follow_radius, anchor_key=anchor_key,
     )  # fmt: skip
     for part in (train, val):
         entities(part)
@@ -424,7 +451,11 @@ def run(n: int, args, encoder, env_kwargs) -> tuple[dict, dict]:
     res["reid_rate_held_out"] = None if reid is None else round(reid, 4)
     res["models"] = {"slots": s_info, "state": g_info}
     res["timing_per_frame_1_thread"] = time_per_frame(
-        encoder, entities, s_scorer, test_pixels.reshape(-1, 64, 64, 3)[: args.timing_frames]
+        encoder,
+        entities,
+        s_scorer,
+        test_pixels.reshape(-1, 64, 64, 3)[: args.timing_frames],
+        None if anchor_key is None else test[anchor_key].reshape(-1, 2)[: args.timing_frames],
     )
     res["data"] = {
         "episodes": args.episodes,

@@ -752,3 +752,33 @@ class TestGoalDistance:
             MultiObjectRearrangeEnv(2, segmentation=True)
         # state-only envs do not need GL
         MultiObjectRearrangeEnv(2).close()
+
+
+@pytest.mark.parametrize(
+    "camera, zoom, size",
+    [("top", 1.0, 64), ("top", 1.25, 64), ("top_perspective", 1.0, (48, 64))],
+)
+def test_image_coordinates_land_on_the_rendered_pucks_and_hand_where_is_the_gripper(
+    camera, zoom, size
+):
+    """Each puck's projected centre is its segmentation mask's centroid (slot where units)."""
+    from torchrl_oc.transforms import slot_where
+
+    env = MultiObjectRearrangeEnv(
+        3, segmentation=True, camera=camera, camera_zoom=zoom, image_size=size, hand_where=True
+    )
+    env.set_seed(0)
+    td = env.rollout(4, break_when_any_done=False)
+    seg = td["next", "segmentation"][-1]
+    centroids = slot_where(torch.stack([(seg == k + 1).float() for k in range(3)]))[:, :2]
+    projected = env.image_coordinates(env.sim.object_pos())
+    pixel = 2 / max(seg.shape)  # one pixel in where units
+    assert (projected.float() - centroids).abs().max() < 0.5 * pixel
+    grip = td["next", "observation"][:, :3]
+    torch.testing.assert_close(
+        td["next", "hand_where"], env.image_coordinates(grip).float(), atol=1e-6, rtol=0
+    )
+    assert td["next", "hand_where"][:, 0].std() > 0  # the gripper moved in the image
+    with pytest.raises(ValueError, match=r"world points \[\.\.\., 3\]"):
+        env.image_coordinates(np.zeros(2))
+    env.close()

@@ -131,6 +131,71 @@ def test_follow_in_an_env_keeps_its_specs(one_thread):
     assert td["next", "entities", "offset"].shape == (4, 3, 2)
 
 
+def test_an_occluded_entity_follows_the_anchor_point_not_a_passing_slot():
+    """With anchor_key (the gripper's sensed image position), red hidden next to the gripper
+    moves with it; green, hidden by the arm's slot far from the gripper, stays put."""
+    hand = torch.tensor([[0.0, 0.0], [0.1, 0.0], [0.2, 0.0], [0.3, 0.0]])
+    arm = [[0.6, 0.6], [0.7, 0.6], [0.8, 0.6], [0.9, 0.6]]  # the arm's slot, over green
+    red = [[0.05, 0.02], None, None, None]
+    green = [[0.62, 0.6], None, None, None]
+    frames = []
+    for a, r, g in zip(arm, red, green):
+        xy = [a, r or [0.0, 0.0], g or [0.0, 0.0]]
+        frames.append(slots([GREY, RED, GREEN], xy, [True, r is not None, g is not None]))
+    traj = TensorDict({"slots": torch.stack(frames), "hand": hand}, [4])
+    ent = SlotEntities(num_entities=3, max_age=3, occluded="follow", anchor_key="hand")
+    out = ent(traj)["entities"]
+    expected_red = hand + torch.tensor([0.05, 0.02])
+    torch.testing.assert_close(out["state"][:, 1], expected_red)
+    torch.testing.assert_close(out["state"][:, 2], torch.tensor([[0.62, 0.6]] * 4))  # held
+    assert out["anchor"][:, 1].tolist() == [-1, 0, 0, 0]  # 0: the anchor point
+    assert out["anchor"][:, 2].tolist() == [-1, -1, -1, -1]  # 0.62 from the gripper
+    # without the anchor point, green moves with the arm's slot (the nearest entity)
+    nearest = SlotEntities(num_entities=3, max_age=3, occluded="follow")(traj)["entities"]
+    assert nearest["state"][3, 2, 0] > 0.9
+    # step by step (as in an env) gives the same states as the offline pass
+    prev = None
+    for t, frame in enumerate(frames):
+        args = () if prev is None else (hand[t - 1], hand[t])
+        prev = ent.track(prev, frame, *args)
+        torch.testing.assert_close(prev["state"], out["state"][t])
+
+
+def test_the_anchor_point_needs_follow_and_its_key():
+    with pytest.raises(ValueError, match="needs occluded='follow'"):
+        SlotEntities(max_age=2, anchor_key="hand")
+    ent = SlotEntities(num_entities=2, max_age=2, occluded="follow", anchor_key="hand")
+    traj = TensorDict({"slots": torch.stack([slots([RED], [[0, 0]], [True])] * 2)}, [2])
+    with pytest.raises(KeyError, match="anchor_key 'hand' not found"):
+        ent(traj)
+
+
+def test_follow_the_gripper_in_an_env(one_thread):
+    encoder = SlotEncoderTransform.from_checkpoint(ENCODER, **SLOT_PRESENCE["objects"])
+    meta = encoder.checkpoint_metadata
+    kwargs = dict(
+        n_objects=1, mode="push", action_mode="xy", from_pixels=True, goal_pixels=False,
+        camera_zoom=meta["camera_zoom"], robot_rgba=meta["robot_rgba"], max_episode_steps=4,
+    )  # fmt: skip
+    entities = SlotEntities(
+        num_entities=3, max_age=3, occluded="follow", anchor_key="hand_where", min_reid_rate=0.0
+    )
+    without = make_env("MultiObjectRearrange", **kwargs)
+    spec = TransformedEnv(without, encoder.clone()).observation_spec.clone()
+    with pytest.raises(KeyError, match="anchor_key 'hand_where' is not in the observation spec"):
+        entities.clone().transform_observation_spec(spec)
+    without.close()
+    env = TransformedEnv(
+        make_env("MultiObjectRearrange", hand_where=True, **kwargs), Compose(encoder, entities)
+    )
+    check_env_specs(env, seed=0)
+    with torch.no_grad():
+        td = env.rollout(4)
+    env.close()
+    assert td["next", "hand_where"].shape == (4, 2)
+    assert td["next", "entities", "anchor"].shape == (4, 3)
+
+
 def test_entity_observation_zeroes_absent_entities():
     ent = SlotEntities(num_entities=3, max_age=1)
     e0 = ent.track(None, slots([RED, GREEN], [[0.1, 0.2], [0.5, 0.5]], [True, True]))

@@ -51,6 +51,7 @@ import itertools
 from collections.abc import Sequence
 from typing import Literal
 
+import mujoco
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -242,11 +243,16 @@ class MultiObjectRearrangeEnv(EnvBase):
             the real step is taken; puck k is controlled when its next xy differs by more than
             ``control_tol`` between these outcomes. ``False`` at reset.
         control_tol: metres, see ``control_labels``.
+        hand_where: write ``hand_where_key`` ([2] float32): the grip site's position in the
+            image (:meth:`image_coordinates`, the slot ``where`` convention), i.e. the robot's
+            proprioception placed in camera coordinates, for anchoring occluded slots to the
+            gripper (:class:`~torchrl_oc.transforms.SlotEntities` ``anchor_key``).
         control_gate_distance: skip the counterfactual steps (labels ``False``) when the grip
             site is farther than this (metres) from every puck; ``None`` always simulates.
         observation_key, achieved_goal_key, desired_goal_key, objects_position_key,
         object_distance_key, is_success_key, step_count_key, pixels_key, segmentation_key,
-        goal_pixels_key, goal_segmentation_key, control_key, contact_key: output keys
+        goal_pixels_key, goal_segmentation_key, control_key, contact_key, hand_where_key:
+            output keys
             (defaults in the module table).
         device: device of the output tensors.
 
@@ -312,6 +318,7 @@ class MultiObjectRearrangeEnv(EnvBase):
         control_labels: bool = False,
         control_tol: float = 1e-6,
         control_gate_distance: float | None = 0.2,
+        hand_where: bool = False,
         observation_key: NestedKey = "observation",
         achieved_goal_key: NestedKey = "achieved_goal",
         desired_goal_key: NestedKey = "desired_goal",
@@ -325,6 +332,7 @@ class MultiObjectRearrangeEnv(EnvBase):
         goal_segmentation_key: NestedKey = "goal_segmentation",
         control_key: NestedKey = "control",
         contact_key: NestedKey = "contact",
+        hand_where_key: NestedKey = "hand_where",
         device: torch.device | str = "cpu",
     ) -> None:
         if isinstance(n_objects, bool) or not isinstance(n_objects, (int, np.integer)):
@@ -413,6 +421,7 @@ class MultiObjectRearrangeEnv(EnvBase):
             "goal_segmentation": goal_segmentation_key,
             "control": control_key,
             "contact": contact_key,
+            "hand_where": hand_where_key,
         }
         self._keys = {k: _as_key(v) for k, v in keys.items()}
 
@@ -442,6 +451,7 @@ class MultiObjectRearrangeEnv(EnvBase):
         self.control_labels = bool(control_labels)
         self.control_tol = float(control_tol)
         self.control_gate_distance = control_gate_distance
+        self.hand_where = bool(hand_where)
         corners = np.array(list(itertools.product((-1.0, 1.0), repeat=self.sim.action_dim)))
         #: the counterfactual actions of ``control_labels`` (corners of the action box)
         self.counterfactual_actions = corners
@@ -542,6 +552,8 @@ class MultiObjectRearrangeEnv(EnvBase):
         if self.control_labels:
             obs[k["control"]] = Categorical(2, shape=(n,), dtype=torch.bool)
             obs[k["contact"]] = Categorical(2, shape=(n,), dtype=torch.bool)
+        if self.hand_where:
+            obs[k["hand_where"]] = Bounded(-1.0, 1.0, shape=(2,), dtype=torch.float32)
         image = Bounded(0, 255, shape=(h, w, 3), dtype=torch.uint8)
         labels = Bounded(0, n + 1, shape=(h, w), dtype=torch.int64)
         if self.from_pixels:
@@ -641,6 +653,43 @@ class MultiObjectRearrangeEnv(EnvBase):
         )
 
     # -- rendering ------------------------------------------------------------------------
+    def image_coordinates(self, points) -> torch.Tensor:
+        """Where world points ``[..., 3]`` (metres) appear in this env's images.
+
+        In the convention of :func:`~torchrl_oc.transforms.slot_where`: ``x`` from -1 (left
+        border) to 1 (right), ``y`` from -1 (top) to 1 (bottom), for this env's ``camera``
+        (orthographic ``"top"`` or ``"top_perspective"``), ``camera_zoom`` and
+        ``image_size``, as float32 (computed in float64). Points outside the view fall outside
+        ``[-1, 1]`` (not clamped). With it, a known point, such as the grip site the robot
+        senses (``observation[..., :3]``), can be compared with slot positions
+        (``hand_where=True`` writes it every step).
+
+        Examples:
+            >>> env = MultiObjectRearrangeEnv(2, hand_where=True)
+            >>> td = env.reset()
+            >>> grip = td["observation"][:3]  # the grip site the robot senses
+            >>> torch.allclose(td["hand_where"], env.image_coordinates(grip), atol=1e-5)
+            True
+        """
+        pts = torch.as_tensor(np.asarray(points, dtype=np.float64))
+        if pts.shape[-1:] != (3,):
+            raise ValueError(
+                f"image_coordinates takes world points [..., 3] (x, y, z in metres), got shape "
+                f"{tuple(pts.shape)}; the grip site is observation[..., :3]."
+            )
+        m, d = self.sim.model, self.sim.data
+        cam = m.camera(self.camera).id
+        rot = torch.as_tensor(d.cam_xmat[cam].reshape(3, 3))  # columns: camera x, y, z axes
+        local = (pts - torch.as_tensor(d.cam_xpos[cam])) @ rot  # camera frame (looks along -z)
+        h, w = self.image_size
+        if m.cam_projection[cam] == mujoco.mjtProjection.mjPROJ_ORTHOGRAPHIC:
+            half_h = torch.full_like(local[..., 2], m.cam_fovy[cam] / 2)  # metres
+        else:
+            half_h = -local[..., 2] * np.tan(np.deg2rad(m.cam_fovy[cam]) / 2)
+        x = local[..., 0] / (half_h * w / h)
+        y = -local[..., 1] / half_h
+        return torch.stack([x, y], -1).to(torch.float32)
+
     def _get_renderer(self) -> SceneRenderer:
         if self._renderer is None:
             h, w = self.image_size
@@ -698,6 +747,9 @@ class MultiObjectRearrangeEnv(EnvBase):
             k["is_success"]: torch.tensor([success], device=dev),
             k["step_count"]: torch.tensor([self._steps], dtype=torch.int64, device=dev),
         }
+        if self.hand_where:
+            grip = sim.observation()[:3]
+            out[k["hand_where"]] = self.image_coordinates(grip).to(dev)
         if self.from_pixels or self.segmentation:
             self._render(
                 out,

@@ -104,7 +104,7 @@ class SlotEntities(Transform):
     ``age``      [*B, N] int64        steps since it was last seen (0 when seen or absent)
     ``slot``     [*B, N] int64        the slot index it came from in this frame, -1 if none
     ``anchor``   [*B, N] int64        ``occluded="follow"`` only: the entity a held one follows
-                                      (-1: none)
+                                      (-1: none; with ``anchor_key``, 0: the anchor point)
     ``offset``   [*B, N, P] float32   ``occluded="follow"`` only: its ``where`` offset to the
                                       anchor (P = ``min(where_dims, 2)``: x, y)
     ===========  ===================  ===========================================================
@@ -149,6 +149,14 @@ class SlotEntities(Transform):
             "present")`` it also learns from those steps. Defaults to ``"hold"``.
         follow_radius (float): largest ``where`` distance (x, y) to the occluder. Defaults to
             0.3 (``where`` spans [-1, 1] over the image).
+        anchor_key (NestedKey, optional): with ``occluded="follow"``, a point ``[*B, 2]`` in
+            ``where`` coordinates that held entities follow instead of the nearest entity: an
+            entity that vanishes within ``follow_radius`` of the point moves with it, at the
+            offset it had when last seen. For example the gripper's image position from the
+            robot's own sensing (``MultiObjectRearrangeEnv(hand_where=True)``): a puck that
+            disappears under the gripper is pushed by it, while one hidden by the arm above
+            it, away from the gripper, stays where it was. Read from the step's input and
+            output (``("next", anchor_key)`` offline). Defaults to ``None``.
         where_dims (int): leading entries of ``where`` in the state (2: the centroid ``(x, y)``;
             4 adds the spreads). Defaults to 2.
         include_what (bool): append ``what`` to the state. Defaults to ``False``.
@@ -188,6 +196,7 @@ class SlotEntities(Transform):
         max_age: int = 0,
         occluded: Literal["hold", "follow"] = "hold",
         follow_radius: float = 0.3,
+        anchor_key: NestedKey | None = None,
         where_dims: int = 2,
         include_what: bool = False,
         include_embedding: bool = False,
@@ -215,6 +224,12 @@ class SlotEntities(Transform):
                 "occluded='follow' moves held entities, but max_age=0 holds none: set max_age "
                 "to the steps an occluded object may stay hidden."
             )
+        if anchor_key is not None and (occluded != "follow" or where_dims < 2):
+            raise ValueError(
+                f"anchor_key={anchor_key!r} is the point that occluded entities follow: it needs "
+                f"occluded='follow' and where_dims >= 2 (x, y), got occluded={occluded!r}, "
+                f"where_dims={where_dims}."
+            )
         if where_dims not in (1, 2, 3, 4):
             raise ValueError(
                 f"where_dims must be 1..4 (of where's x, y, sx, sy), got {where_dims}."
@@ -228,6 +243,7 @@ class SlotEntities(Transform):
         self.num_entities = num_entities
         self.alpha, self.max_age, self.where_dims = float(alpha), max_age, where_dims
         self.occluded, self.follow_radius = occluded, float(follow_radius)
+        self.anchor_key = anchor_key
         self.include_what, self.include_embedding = include_what, include_embedding
         self.min_reid_rate, self.reid_check_after = float(min_reid_rate), int(reid_check_after)
         self.on_low_reid = on_low_reid
@@ -294,9 +310,29 @@ class SlotEntities(Transform):
     def _n(self, k: int) -> int:
         return self.num_entities if self.num_entities is not None else k
 
-    def track(self, prev: TensorDictBase | None, slots: TensorDictBase) -> TensorDictBase:
+    def _anchor(self, tensordict: TensorDictBase, where: str) -> torch.Tensor | None:
+        if self.anchor_key is None:
+            return None
+        point = tensordict.get(self.anchor_key, None)
+        if point is None:
+            raise KeyError(
+                f"SlotEntities: anchor_key {self.anchor_key!r} not found in the {where} "
+                "tensordict; write the anchor point there (e.g. MultiObjectRearrangeEnv("
+                "hand_where=True)) or build SlotEntities without anchor_key."
+            )
+        return point
+
+    def track(
+        self,
+        prev: TensorDictBase | None,
+        slots: TensorDictBase,
+        anchor_prev: torch.Tensor | None = None,
+        anchor_now: torch.Tensor | None = None,
+    ) -> TensorDictBase:
         """The entities ``[*B, N]`` of ``slots`` ``[*B, K]``, continuing ``prev`` (``None``:
-        new entities, as at a reset). Counts re-identification when ``prev`` is given."""
+        new entities, as at a reset). Counts re-identification when ``prev`` is given. With
+        ``anchor_key``, ``anchor_prev`` / ``anchor_now`` ``[*B, 2]`` are the anchor point in the
+        frames of ``prev`` and ``slots``."""
         batch, k = slots.shape[:-1], slots.shape[-1]
         n = self._n(k)
         what = slots["what"].float().reshape(-1, k, slots["what"].shape[-1])
@@ -352,9 +388,24 @@ class SlotEntities(Transform):
         if self.occluded == "follow":
             if prev is None:
                 p_offset = state.new_zeros(m, n, min(self.where_dims, 2))
-            out_state, follow = self._follow(
-                p_state, p_present, p_age, p_anchor, p_offset, matched, held, out_state
-            )
+            if self.anchor_key is None:
+                out_state, follow = self._follow(
+                    p_state, p_present, p_age, p_anchor, p_offset, matched, held, out_state
+                )
+            elif prev is None:  # nothing is held at a reset
+                follow = {"anchor": p_anchor, "offset": p_offset}
+            else:
+                if anchor_prev is None or anchor_now is None:
+                    raise ValueError(
+                        "SlotEntities(anchor_key=...).track needs the anchor point of both frames "
+                        "(anchor_prev, anchor_now)."
+                    )
+                a_prev, a_now = (
+                    a.float().reshape(m, 2).to(device) for a in (anchor_prev, anchor_now)
+                )
+                out_state, follow = self._follow_point(
+                    p_state, p_age, p_anchor, p_offset, held, out_state, a_prev, a_now
+                )
         if prev is not None and m:
             seen_prev = int(present.sum())
             self._count(int(matched.sum()), seen_prev)
@@ -399,6 +450,23 @@ class SlotEntities(Transform):
         out_state[..., :pos] = torch.where(live.unsqueeze(-1), moved, out_state[..., :pos])
         return out_state, {"anchor": anchor, "offset": offset}
 
+    def _follow_point(self, p_state, p_age, p_anchor, p_offset, held, out_state, a_prev, a_now):
+        """Move held entities with the anchor point (``anchor_key``); ``a_*`` are ``[M, 2]``."""
+        xy = p_state[..., :2]
+        vanished = held & (p_age == 0)
+        gap = (xy - a_prev.unsqueeze(-2)).norm(dim=-1)  # [M, N]
+        found = vanished & (gap <= self.follow_radius)
+        anchor = torch.where(
+            found, torch.zeros_like(p_anchor), torch.where(held & (p_age > 0), p_anchor, -1)
+        )
+        offset = torch.where(found.unsqueeze(-1), xy - a_prev.unsqueeze(-2), p_offset)
+        offset = offset * held.unsqueeze(-1)
+        live = held & (anchor >= 0)
+        out_state = out_state.clone()
+        moved = a_now.unsqueeze(-2) + offset
+        out_state[..., :2] = torch.where(live.unsqueeze(-1), moved, out_state[..., :2])
+        return out_state, {"anchor": anchor, "offset": offset}
+
     def state_dim_of(self, slots: TensorDictBase) -> int:
         """F, the entity state size, for these slots."""
         f = self.where_dims
@@ -421,7 +489,11 @@ class SlotEntities(Transform):
     # -- env plumbing ---------------------------------------------------------------------
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         prev = tensordict.get(self.out_key, None)
-        self._write(next_tensordict, self.track(prev, self._slots(next_tensordict, "next")))
+        slots = self._slots(next_tensordict, "next")
+        anchors = (None, None)
+        if prev is not None:
+            anchors = (self._anchor(tensordict, "input"), self._anchor(next_tensordict, "next"))
+        self._write(next_tensordict, self.track(prev, slots, *anchors))
         return next_tensordict
 
     def _reset(
@@ -450,6 +522,14 @@ class SlotEntities(Transform):
         slots = self._slots(tensordict, "input")
         next_slots = tensordict.get(("next", *_tuple(self.slots_key)), None)
         done = tensordict.get(("next", "done"), None)
+        anchor = self._anchor(tensordict, "input")
+        next_anchor = None
+        if anchor is not None and next_slots is not None:
+            next_anchor = self._anchor(tensordict.get("next"), "next")
+
+        def point(a, t):
+            return None if a is None else a[..., t, :]
+
         roots: list[TensorDictBase] = []
         nexts: list[TensorDictBase] = []
         for t in range(tensordict.shape[-1]):
@@ -457,7 +537,11 @@ class SlotEntities(Transform):
             if t == 0:
                 ent = self.track(None, slots_t)
             else:
-                carried = nexts[-1] if nexts else self.track(roots[-1], slots_t)
+                carried = (
+                    nexts[-1]
+                    if nexts
+                    else self.track(roots[-1], slots_t, point(anchor, t - 1), point(anchor, t))
+                )
                 ent = carried
                 if done is not None:
                     restart = done[..., t - 1, :].reshape(*carried.shape[:-1], -1).any(-1)
@@ -465,7 +549,9 @@ class SlotEntities(Transform):
                         ent = _where(restart, self.track(None, slots_t), carried)
             roots.append(ent)
             if next_slots is not None:
-                nexts.append(self.track(ent, next_slots[..., t, :]))
+                nexts.append(
+                    self.track(ent, next_slots[..., t, :], point(anchor, t), point(next_anchor, t))
+                )
         dim = tensordict.batch_dims - 1
         self._write(tensordict, torch.stack(roots, dim))
         if nexts:
@@ -483,6 +569,12 @@ class SlotEntities(Transform):
             ) from None
         if not isinstance(spec, Composite):
             raise ValueError(f"SlotEntities: {self.slots_key!r} is not a slot tensordict spec.")
+        if self.anchor_key is not None and observation_spec.get(self.anchor_key, None) is None:
+            raise KeyError(
+                f"SlotEntities: anchor_key {self.anchor_key!r} is not in the observation spec; "
+                "the env must write the anchor point (e.g. MultiObjectRearrangeEnv("
+                "hand_where=True))."
+            )
         batch, k = tuple(spec.shape[:-1]), spec.shape[-1]
         n, device = self._n(k), spec.device
         c = spec["what"].shape[-1]
@@ -513,7 +605,8 @@ class SlotEntities(Transform):
     def extra_repr(self) -> str:
         return (
             f"num_entities={self.num_entities}, alpha={self.alpha}, max_age={self.max_age}, "
-            f"occluded={self.occluded!r}, where_dims={self.where_dims}"
+            f"occluded={self.occluded!r}, anchor_key={self.anchor_key!r}, "
+            f"where_dims={self.where_dims}"
         )
 
 
