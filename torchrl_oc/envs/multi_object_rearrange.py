@@ -739,8 +739,9 @@ class MultiObjectRearrangeEnv(EnvBase):
         xy = sim.object_xy()
         dist = np.linalg.norm(xy - self._goal, axis=-1)
         success = bool((dist < self.distance_threshold).all())
+        state = sim.observation()
         out = {
-            k["observation"]: torch.as_tensor(sim.observation(), dtype=torch.float32, device=dev),
+            k["observation"]: torch.as_tensor(state, dtype=torch.float32, device=dev),
             k["achieved_goal"]: torch.as_tensor(xy, dtype=torch.float32, device=dev),
             k["desired_goal"]: torch.as_tensor(self._goal, dtype=torch.float32, device=dev),
             k["object_distance"]: torch.as_tensor(dist, dtype=torch.float32, device=dev),
@@ -748,8 +749,7 @@ class MultiObjectRearrangeEnv(EnvBase):
             k["step_count"]: torch.tensor([self._steps], dtype=torch.int64, device=dev),
         }
         if self.hand_where:
-            grip = sim.observation()[:3]
-            out[k["hand_where"]] = self.image_coordinates(grip).to(dev)
+            out[k["hand_where"]] = self.image_coordinates(state[:3]).to(dev)  # grip site
         if self.from_pixels or self.segmentation:
             self._render(
                 out,
