@@ -22,7 +22,10 @@ phase nested in another is not counted twice):
 ``evaluation``      ``evaluate_goal_policy``: the 50 test episodes (and their CAI scores)
 ``logging``         ``plot_runs`` after each evaluation
 ``checkpoint``      ``save_checkpoint``: buffer, models, optimisers
-``other``           the rest of ``main()``
+``diagnostics``     ``CAICallDiagnostics``: the held-out checks after each model-training call
+``held_out_data``   ``make_diagnostics``: making those checks' labelled episodes (once per run)
+``setup``           the rest of ``main()`` before the first collection (once per run)
+``other``           the rest of ``main()`` in the training loop
 ==================  ==============================================================================
 
 Per variant it reports (i) the mean cost per *training* episode (after the warm-up) of the
@@ -91,6 +94,9 @@ PHASES = (
     "evaluation",
     "logging",
     "checkpoint",
+    "diagnostics",
+    "held_out_data",
+    "setup",
     "other",
 )
 PER_EPISODE = ("collection", "cai_candidates", "store", "score_new", "ddpg_sample", "ddpg_update")
@@ -103,6 +109,7 @@ class PhaseTimer:
         self.stack: list[list] = []  # [phase, start, time spent in nested phases]
         self.records: list[tuple[str, int, float]] = []  # (phase, episode, exclusive seconds)
         self.episode = 0
+        self.first_collection: float | None = None  # perf_counter at the first collection
 
     def wrap(self, owner, name: str, phase: str, after=None) -> None:
         original = getattr(owner, name, None)
@@ -111,6 +118,8 @@ class PhaseTimer:
         timer = self
 
         def wrapped(*args, **kwargs):
+            if phase == "collection" and timer.first_collection is None:
+                timer.first_collection = time.perf_counter()
             timer.stack.append([phase, time.perf_counter(), 0.0])
             try:
                 return original(*args, **kwargs)
@@ -179,6 +188,7 @@ def measure_variant(example, variant: str, args, logdir: Path) -> dict:
     import torch
     from torchrl.collectors import Collector
 
+    import torchrl_oc.cai.diagnostics as diagnostics_mod
     import torchrl_oc.cai.exploration as exploration
     import torchrl_oc.cai.trainer as trainer_mod
     import torchrl_oc.data.her as her
@@ -210,6 +220,8 @@ def measure_variant(example, variant: str, args, logdir: Path) -> dict:
         (example.owners["evaluate_goal_policy"], "evaluate_goal_policy", "evaluation", None),
         (example.owners["plot_runs"], "plot_runs", "logging", None),
         (example.owners["save_checkpoint"], "save_checkpoint", "checkpoint", note_checkpoint),
+        (diagnostics_mod.CAICallDiagnostics, "__call__", "diagnostics", None),
+        (example.module, "make_diagnostics", "held_out_data", None),
     ]
     saved = [(owner, name, getattr(owner, name, None)) for owner, name, _, _ in patched]
     for owner, name, phase, after in patched:
@@ -261,6 +273,12 @@ def measure_variant(example, variant: str, args, logdir: Path) -> dict:
     totals = defaultdict(float)
     for phase, _, spent in timer.records:
         totals[phase] += spent
+    # main() before the first collection (building the env, agent, collector) happens once
+    first = timer.first_collection if timer.first_collection is not None else start + total
+    before = sum(
+        spent for ph, _, spent in timer.records if ph == "held_out_data"
+    )  # the only timed phase before the loop
+    totals["setup"] = max(0.0, first - start - before)
     totals["other"] = total - sum(totals.values())
     warm = cfg.warmup_episodes
     n_train = cfg.episodes - warm
@@ -361,7 +379,15 @@ def measure_variant(example, variant: str, args, logdir: Path) -> dict:
         for e in range(cfg.checkpoint_every, e_full + 1, cfg.checkpoint_every)
     ]
     project["checkpoint"] = sum(max(0.0, a + b * n) for n in sizes) / e_full
-    # the rest of main() (tqdm, csv, seeding), per episode of the slice
+    # once per run: the setup and the held-out episodes of the diagnostics (cached in the logdir)
+    project["setup"] = totals["setup"] / e_full
+    project["held_out_data"] = totals["held_out_data"] / e_full
+    # per training call: the held-out checks, times the full run's calls
+    diag = [s for ph, _, s in timer.records if ph == "diagnostics"]
+    project["diagnostics"] = (
+        sum(diag) / len(diag) * model.get("full_run_calls", 0) / e_full if diag else 0.0
+    )
+    # the rest of the training loop (tqdm, csv, seeding), per episode of the slice
     project["other"] = totals["other"] / cfg.episodes
     project_total = sum(project.values())
     return {

@@ -9,6 +9,7 @@ from tensordict import TensorDict
 from torch import nn
 from torchrl.envs.transforms.rnd import RunningMeanStd
 
+from torchrl_oc.modules.activations import SigmoidTanh
 from torchrl_oc.modules.transition_model import GaussianTransitionModel
 
 
@@ -101,7 +102,7 @@ def test_architecture_options_and_orthogonal_init():
     assert isinstance(model.norm, nn.BatchNorm1d) and not list(model.norm.parameters())
     # reference RL configuration
     ref = GaussianTransitionModel(25, 4, 3)
-    assert sum(isinstance(m, nn.Tanh) for m in ref.mlp) == 4
+    assert sum(isinstance(m, SigmoidTanh) for m in ref.mlp) == 4  # tanh
     assert [m.out_features for m in ref.mlp if isinstance(m, nn.Linear)] == [256] * 4 + [6]
 
 

@@ -1,5 +1,6 @@
 """torchrl_oc.modules."""
 
+from torchrl_oc.modules.activations import SigmoidTanh, sigmoid_tanh, sigmoid_tanh_
 from torchrl_oc.modules.cnn_encoder import CNNEncoder
 from torchrl_oc.modules.dinosaur import Dinosaur, DinosaurOutput, FeatureProjection
 from torchrl_oc.modules.goal_attention import (
@@ -33,6 +34,7 @@ from torchrl_oc.modules.vit_feature_extractor import ViTFeatureExtractor, load_v
 
 __all__ = [
     "SLOT_MODELS",
+    "SigmoidTanh",
     "CNNEncoder",
     "Dinosaur",
     "DinosaurOutput",
@@ -66,4 +68,6 @@ __all__ = [
     "normal_param_extractor",
     "register_slot_model",
     "save_slot_model",
+    "sigmoid_tanh",
+    "sigmoid_tanh_",
 ]

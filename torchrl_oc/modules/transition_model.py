@@ -21,11 +21,18 @@ from torch import nn
 from torchrl.envs.transforms.rnd import RunningMeanStd
 from torchrl.modules import MLP
 
+from torchrl_oc.modules.activations import SigmoidTanh, sigmoid_tanh_
+
 __all__ = ["GaussianTransitionModel"]
 
 _INPUT_NORMS = ("batchnorm", "running", None)
 _VARIANCE_HEADS = ("shared", "spectral")
-_INPLACE_ACTIVATIONS = {nn.Tanh: torch.tanh_, nn.ReLU: torch.relu_, nn.Sigmoid: torch.sigmoid_}
+_INPLACE_ACTIVATIONS = {
+    SigmoidTanh: sigmoid_tanh_,
+    nn.Tanh: torch.tanh_,
+    nn.ReLU: torch.relu_,
+    nn.Sigmoid: torch.sigmoid_,
+}
 
 
 class _SpectralNormLinear(nn.Linear):
@@ -69,7 +76,7 @@ class GaussianTransitionModel(TensorDictModuleBase):
     on is set by the loss (by default ``(next achieved_goal - achieved_goal) * target_scale``).
 
     Reference configurations: RL (CAI bonus / exploration / replay) ``depth=4, num_cells=256,
-    activation_class=nn.Tanh, input_norm="batchnorm"``; influence-detection study ``depth=3,
+    input_norm="batchnorm"`` and tanh (the default :class:`SigmoidTanh`); influence-detection study ``depth=3,
     num_cells=256, activation_class=nn.ReLU``.
 
     The variance comes from one of two heads. ``"shared"``: the MLP's last layer outputs the mean
@@ -93,7 +100,9 @@ class GaussianTransitionModel(TensorDictModuleBase):
     Keyword Args:
         num_cells (int): hidden width. Defaults to 256.
         depth (int): number of hidden layers. Defaults to 4.
-        activation_class (type[nn.Module]): hidden activation. Defaults to ``nn.Tanh``.
+        activation_class (type[nn.Module]): hidden activation. Defaults to
+            :class:`~torchrl_oc.modules.activations.SigmoidTanh` (tanh, faster on CPUs than
+            ``nn.Tanh``, which also works).
         input_norm (str or None): ``"batchnorm"`` (non-affine ``BatchNorm1d``, default),
             ``"running"`` (running mean/std, :class:`torchrl.envs.transforms.rnd.RunningMeanStd`,
             updated on every training-mode forward) or ``None``.
@@ -127,7 +136,7 @@ class GaussianTransitionModel(TensorDictModuleBase):
         *,
         num_cells: int = 256,
         depth: int = 4,
-        activation_class: type[nn.Module] = nn.Tanh,
+        activation_class: type[nn.Module] = SigmoidTanh,
         input_norm: Literal["batchnorm", "running"] | None = "batchnorm",
         min_var: float = 1e-8,
         max_var: float = 200.0,
