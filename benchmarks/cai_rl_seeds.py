@@ -11,7 +11,9 @@ curve with its interval band::
         benchmarks/results/cai_rl/FetchPickAndPlace/all-cheap-m0.25-first8
 
 Outputs ``seeds.json`` (with the host and the command) and ``seeds.png`` in ``--output``
-(default ``benchmarks/results/cai_rl/FetchPickAndPlace``).
+(default ``benchmarks/results/cai_rl/FetchPickAndPlace``). ``--held-out-seeds 5 6 7`` names the
+seeds no tuning saw: each group holding some also gets their statistics apart, and those of the
+other (tuning) seeds.
 """
 
 from __future__ import annotations
@@ -79,6 +81,14 @@ def main(argv: list[str] | None = None) -> dict:
         metavar="COLUMN=LEVEL",
         help="per seed, the first evaluation at which a progress.csv column reached a level",
     )
+    parser.add_argument(
+        "--held-out-seeds",
+        type=int,
+        nargs="*",
+        default=[],
+        metavar="K",
+        help="seeds no tuning saw: their statistics are also given apart (and the others')",
+    )
     args = parser.parse_args(argv)
 
     from torchrl_oc.cai.multi_seed import group_curve, summarize_group
@@ -94,7 +104,13 @@ def main(argv: list[str] | None = None) -> dict:
     groups, curves = {}, {}
     for group in args.groups:
         try:
-            summary = summarize_group(group, args.budgets, reps=args.reps, milestones=milestones)
+            summary = summarize_group(
+                group,
+                args.budgets,
+                reps=args.reps,
+                milestones=milestones,
+                held_out=args.held_out_seeds,
+            )
         except FileNotFoundError as err:
             parser.error(str(err))
         summary["path"] = portable(group)
@@ -105,6 +121,7 @@ def main(argv: list[str] | None = None) -> dict:
         + ["--output", portable(args.output), "--budgets", *map(str, args.budgets)]
         + ["--reps", str(args.reps), "--curve-reps", str(args.curve_reps)]
         + ["--title", repr(args.title), "--milestones", *args.milestones]
+        + (["--held-out-seeds", *map(str, args.held_out_seeds)] if args.held_out_seeds else [])
     )
     result = {
         "command": command,
@@ -125,6 +142,16 @@ def main(argv: list[str] | None = None) -> dict:
             for b, s in g["at"].items()
         ]
         print(f"{name}: " + "; ".join(cells))
+        if "held_out" in g:
+            for part in ("tuning", "held_out"):
+                if part in g:
+                    last = max(g[part]["at"], key=float)
+                    s = g[part]["at"][last]
+                    print(
+                        f"  {part} seeds {g[part]['seeds']} at {last}: per seed "
+                        f"{s['per_seed']}, IQM {s['iqm']:.2f} [{s['iqm_ci'][0]:.2f}, "
+                        f"{s['iqm_ci'][1]:.2f}]"
+                    )
         for entry in g["seeds"]:
             if entry.get("first_reaching"):
                 print(f"  seed {entry['seed']}: first reaching {entry['first_reaching']}")

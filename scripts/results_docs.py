@@ -1390,6 +1390,11 @@ def seeds(files: list[Path], unit: str = "episodes") -> list[str]:
                 s = group.get("at", {}).get(b)
                 cells.append(_seed_cell(s))
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
+            for part, label in (("tuning", "tuning seeds"), ("held_out", "held-out seeds")):
+                if part in group and "held_out" in group:
+                    members = ", ".join(map(str, group[part]["seeds"]))
+                    cells = [_seed_cell(group[part]["at"].get(b)) for b in budgets]
+                    lines.append(f"| {name}, {label} {members} | " + " | ".join(cells) + " |")
         lines.append("")
     return lines
 

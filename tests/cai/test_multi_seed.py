@@ -95,3 +95,29 @@ def test_seeds_script_writes_its_json_and_png(tmp_path):
     assert "1000" not in result["groups"]["all"]["at"]  # no evaluation by then
     assert result["groups"]["all"]["seeds"][0]["success"]["1000"] is None
     assert result["curves"]["her"]["episodes"] == [1500, 3000]
+
+
+def test_held_out_seeds_are_summarised_apart(tmp_path):
+    group = tmp_path / "all"
+    _write_group(group, [[0.9], [0.8], [1.0], [0.2], [0.4]], every=3000)
+    summary = summarize_group(group, budgets=[3000], reps=100, held_out=[3, 4, 7])
+    assert [s["held_out"] for s in summary["seeds"]] == [False, False, False, True, True]
+    assert summary["tuning"]["seeds"] == [0, 1, 2]
+    assert summary["held_out"]["seeds"] == [3, 4]  # seed 7 has not run
+    assert summary["held_out"]["at"]["3000"]["per_seed"] == [0.2, 0.4]
+    assert summary["tuning"]["at"]["3000"]["mean"] == pytest.approx(0.9)
+    assert summary["at"]["3000"]["n_seeds"] == 5  # over all seeds as before
+    plain = summarize_group(group, budgets=[3000], reps=100)
+    assert "held_out" not in plain and "held_out" not in plain["seeds"][0]
+    # a group without any of the held-out seeds gets no split
+    assert "tuning" not in summarize_group(group, budgets=[3000], reps=100, held_out=[9])
+    out = tmp_path / "out"
+    subprocess.run(
+        [sys.executable, str(SCRIPT), str(group), "--output", str(out), "--reps", "100"]
+        + ["--curve-reps", "50", "--held-out-seeds", "3", "4"],
+        check=True,
+        capture_output=True,
+    )
+    result = json.loads((out / "seeds.json").read_text())
+    assert result["command"].endswith("--held-out-seeds 3 4")
+    assert result["groups"]["all"]["held_out"]["seeds"] == [3, 4]

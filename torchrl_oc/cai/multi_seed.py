@@ -117,6 +117,7 @@ def summarize_group(
     reps: int = 2000,
     seed: int = 0,
     milestones: Mapping[str, float] | None = None,
+    held_out: Sequence[int] = (),
 ) -> dict:
     """Per-seed values at each budget, and their mean, IQM and 95 % IQM interval.
 
@@ -125,6 +126,9 @@ def summarize_group(
             that ``progress.csv`` column reached the level (``first_reaching``, e.g.
             ``{"object_lifted": 0.2}``: when the policy first lifts the object in a fifth of
             its test episodes), None where it never did or the column is absent.
+        held_out: seeds that no tuning saw. Where the group has some, the statistics are also
+            given apart for them (``"held_out"``) and for the other, tuning seeds
+            (``"tuning"``), each ``{"seeds", "at"}``; ``"at"`` stays over all seeds.
 
     Returns:
         ``{"name", "seeds": [{"seed", "last_episodes", "success", "evaluated_at", "partial"
@@ -150,17 +154,33 @@ def summarize_group(
             entry["success"][str(budget)] = value if finite else None
             entry["evaluated_at"][str(budget)] = at if finite else None
             entry["partial"][str(budget)] = partial
+        if held_out:
+            entry["held_out"] = k in held_out
         seeds.append(entry)
-    at = {}
-    for budget in budgets:
-        key = str(budget)
-        values = [s["success"][key] for s in seeds if s["success"][key] is not None]
-        if not values:
-            continue
-        stats = seed_statistics({key: values}, reps=reps, seed=seed)[key]
-        stats["n_partial"] = sum(s["partial"][key] for s in seeds)
-        at[key] = stats
-    return {"name": Path(group).name, "seeds": seeds, "at": at}
+
+    def statistics(members: list[dict]) -> dict:
+        at = {}
+        for budget in budgets:
+            key = str(budget)
+            values = [s["success"][key] for s in members if s["success"][key] is not None]
+            if not values:
+                continue
+            stats = seed_statistics({key: values}, reps=reps, seed=seed)[key]
+            stats["n_partial"] = sum(s["partial"][key] for s in members)
+            at[key] = stats
+        return at
+
+    summary = {"name": Path(group).name, "seeds": seeds, "at": statistics(seeds)}
+    held = [s for s in seeds if s.get("held_out")]
+    if held:
+        tuning = [s for s in seeds if not s.get("held_out")]
+        for name, members in (("tuning", tuning), ("held_out", held)):
+            if members:
+                summary[name] = {
+                    "seeds": [s["seed"] for s in members],
+                    "at": statistics(members),
+                }
+    return summary
 
 
 def group_curve(
