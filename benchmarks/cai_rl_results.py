@@ -26,6 +26,7 @@ import shutil
 import sys
 from pathlib import Path
 
+from torchrl_oc.cai.ddpg_her import LEGACY_DEFAULTS
 from torchrl_oc.cai.multi_seed import first_reaching
 from torchrl_oc.utils import ProgressLog
 from torchrl_oc.utils.host import host_info
@@ -86,8 +87,8 @@ def summarize(run_dir: Path) -> dict:
         if "cai_score_precision" in config
         else config.get("cai_score_bf16", "False") == "True",
         # runs from before these options existed used the shared head and per-episode targets
-        "cai_variance_head": config.get("cai_variance_head", "shared"),
-        "target_update": config.get("target_update", "episode"),
+        "cai_variance_head": config.get("cai_variance_head", LEGACY_DEFAULTS["cai_variance_head"]),
+        "target_update": config.get("target_update", LEGACY_DEFAULTS["target_update"]),
         "eval_episodes": int(config.get("eval_episodes", 100)),
         "target_episodes": target,
         "episodes": episodes,

@@ -50,6 +50,7 @@ from tqdm.auto import tqdm
 from torchrl_oc.cai import CALL_COLUMNS, NonFiniteError
 from torchrl_oc.cai.ddpg_her import (
     COLUMNS,
+    LEGACY_DEFAULTS,
     RESUMABLE,
     Agent,
     make_collector,
@@ -70,7 +71,7 @@ def main(argv: list[str] | None = None) -> dict:
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     check_collector(cfg.collector, cfg.num_workers)  # Ray and its cluster, before writing
-    prepare_logdir(cfg, cfg.logdir, cfg.resume, RESUMABLE)
+    prepare_logdir(cfg, cfg.logdir, cfg.resume, RESUMABLE, LEGACY_DEFAULTS)
     eval_env = make_env(cfg.env)
     agent = Agent(cfg, eval_env)
     run = {"episodes": 0, "env_steps": 0, "updates": 0, "wall_time_s": 0.0, "rows": []}

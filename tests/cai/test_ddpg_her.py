@@ -260,3 +260,37 @@ def test_non_finite_losses_change_no_weights_or_priorities(tmp_path):
 
 def _same(a, b):
     return torch.equal(a, b) or bool(((a == b) | (a.isnan() & b.isnan())).all())
+
+
+def test_legacy_defaults_keep_old_runs_resuming_as_they_ran(tmp_path):
+    """An option that a saved run predates resumes only with the value such runs had."""
+    import dataclasses
+    import json
+    import typing
+
+    from torchrl_oc.utils.run_dir import prepare_logdir
+
+    fields = {f.name: f for f in dataclasses.fields(ddpg_her.Config)}
+    hints = typing.get_type_hints(ddpg_her.Config)
+    for name, value in ddpg_her.LEGACY_DEFAULTS.items():
+        assert name in fields, name
+        choices = typing.get_args(hints[name])
+        if choices:  # a Literal: the legacy value is one of its choices
+            assert value in choices, (name, value)
+        else:
+            hints[name](value)  # parses as the field's type
+    logdir = tmp_path / "old_run"
+    cfg = ddpg_her.parse_config(["--variant", "all", "--logdir", str(logdir)])
+    prepare_logdir(cfg, logdir, False, ddpg_her.RESUMABLE, ddpg_her.LEGACY_DEFAULTS)
+    saved = json.loads((logdir / "config.json").read_text())
+    for name in ("bonus_timing", "target_update"):  # a run from before these options
+        saved.pop(name)
+    (logdir / "config.json").write_text(json.dumps(saved))
+    (logdir / "checkpoint").mkdir()
+    (logdir / "checkpoint" / "state.pt").touch()
+    resumed = dataclasses.replace(cfg, resume=True)
+    with pytest.raises(SystemExit, match="target_update.*before the option existed"):
+        prepare_logdir(resumed, logdir, True, ddpg_her.RESUMABLE, ddpg_her.LEGACY_DEFAULTS)
+    assert json.loads((logdir / "config.json").read_text()) == saved  # nothing written
+    legacy = dataclasses.replace(resumed, target_update="episode", bonus_timing="next")
+    prepare_logdir(legacy, logdir, True, ddpg_her.RESUMABLE, ddpg_her.LEGACY_DEFAULTS)

@@ -70,6 +70,7 @@ __all__ = [
     "COLUMNS",
     "GOAL_ENVS",
     "PRESETS",
+    "LEGACY_DEFAULTS",
     "RESUMABLE",
     "VARIANTS",
     "Agent",
@@ -97,6 +98,19 @@ COLUMNS = (
     "object_lifted",
     "wall_time_s",
 )
+# what runs saved before an option existed did (their config.json lacks it): a resumed run
+# must keep doing that, whatever the option's default has become since
+LEGACY_DEFAULTS = {
+    "target_update": "episode",  # targets moved once per episode
+    "cai_variance_head": "shared",
+    "bonus_timing": "next",
+    "normalizer_source": "collected",
+    "init": "torchrl",
+    "optimizers": "fused",
+    "cai_rescore_latest_episodes": "0",  # the whole buffer after every training call
+    "cai_full_rescore_every": "1",
+    "cai_diagnostics_episodes": "0",  # no held-out checks
+}
 # options that may differ between a run and its resumption
 RESUMABLE = {
     "episodes",

@@ -71,14 +71,22 @@ def saved_config_argv(config_cls: type, saved: Mapping[str, str]) -> list[str]:
     return argv
 
 
-def prepare_logdir(cfg, logdir: Path, resume: bool, resumable: Collection[str]) -> None:
+def prepare_logdir(
+    cfg,
+    logdir: Path,
+    resume: bool,
+    resumable: Collection[str],
+    legacy: Mapping[str, str] | None = None,
+) -> None:
     """Check ``--resume`` against the saved ``config.json``, or refuse to overwrite another run.
 
     Writes ``config.json`` (every field as a string) and ``command.txt``. Raises
     ``SystemExit`` with the reason (nothing is written then). An option that the saved run
-    predates (absent from its ``config.json``) matches when it has its default value. A field
-    named ``logdir`` never has to match: a run directory may be moved or copied and resumed
-    there (to extend a finished run under a new name, for example).
+    predates (absent from its ``config.json``) matches when it has the value such runs had:
+    ``legacy[option]`` (the behaviour before the option existed, which a later default may no
+    longer be) or else its default. A field named ``logdir`` never has to match: a run
+    directory may be moved or copied and resumed there (to extend a finished run under a new
+    name, for example).
 
     Examples:
         >>> import dataclasses, json, tempfile
@@ -97,6 +105,11 @@ def prepare_logdir(cfg, logdir: Path, resume: bool, resumable: Collection[str]) 
         ... except SystemExit as e:
         ...     print(str(e).split("; ")[1])
         differing options (saved, now): {'new_option': (None, 'on')}. Use another --logdir or the saved options.
+        >>> try:  # runs before new_option existed behaved as "on": the default no longer does
+        ...     prepare_logdir(Cfg(), run, resume=True, resumable=(), legacy={"new_option": "on"})
+        ... except SystemExit as e:
+        ...     print(str(e).split("; ")[1].split(". ")[0])
+        differing options (saved, now): {'new_option': ('on (before the option existed)', 'off')}
         >>> prepare_logdir(Cfg(), run, resume=True, resumable=())  # the default: it resumes
         >>> prepare_logdir(Cfg(logdir="runs/b"), run, resume=True, resumable=())  # a moved run
         >>> try:
@@ -116,11 +129,19 @@ def prepare_logdir(cfg, logdir: Path, resume: bool, resumable: Collection[str]) 
         if not (logdir / "checkpoint" / "state.pt").exists():
             raise SystemExit(f"--resume: no checkpoint in {logdir / 'checkpoint'}.")
         saved = json.loads(config_path.read_text())
-        differ = {
-            k: (saved.get(k), v)
-            for k, v in current.items()
-            if k not in resumable and k != "logdir" and saved.get(k, defaults.get(k)) != v
-        }
+        legacy = dict(legacy or {})
+        differ = {}
+        for k, v in current.items():
+            if k in resumable or k == "logdir":
+                continue
+            if k in saved:
+                if saved[k] != v:
+                    differ[k] = (saved[k], v)
+            elif k in legacy:
+                if str(legacy[k]) != v:
+                    differ[k] = (f"{legacy[k]} (before the option existed)", v)
+            elif defaults.get(k) != v:
+                differ[k] = (None, v)
         if differ:
             raise SystemExit(
                 f"--resume: {logdir} holds a run of another config; differing options "
