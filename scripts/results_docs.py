@@ -607,6 +607,25 @@ def cai_episode_cost(name: str = "cai_rl_episode_cost.json") -> list[str]:
     return lines
 
 
+def cai_episode_cost_sigmoid_tanh() -> list[str]:
+    """The release-options cost with SigmoidTanh and the diagnostics timed apart, and its
+    baseline revision (``--baseline-ref``) measured in the same run."""
+    name = "cai_rl_episode_cost_sigmoid_tanh.json"
+    data = _load(name)
+    if data is None:
+        return _missing(name)
+    lines = cai_episode_cost(name)
+    base = data["summary_projected_s_per_episode"].get("baseline")
+    if base:
+        rev = data["rounds"][-1]["revisions"].get("baseline", "?")[:7]
+        lines[-2] += (
+            f" The baseline revision {rev} (torch.tanh) in the same run: HER "
+            f"{base['her']['total']:.2f} s, CAI-all {base['all']['total']:.2f} s = "
+            f"{base['all_over_her']:.2f}x."
+        )
+    return lines
+
+
 def cai_episode_cost_cheap() -> list[str]:
     """The same projection for the cheaper model schedule (8x fewer model updates)."""
     return cai_episode_cost("cai_rl_episode_cost_cheap.json")
@@ -663,6 +682,31 @@ def sampler_speed() -> list[str]:
         f"{setup['steps_per_episode']} steps, batch {setup['batch_size']}, 1 thread), "
         f"{_run(data)}: sample {ms('cai_sample')} (uniform sampler {ms('random_sample')}); "
         f"after a 50-step priority update (re-rank) {ms('cai_sample_after_update')}.",
+        "",
+    ]
+
+
+def tanh_speed() -> list[str]:
+    """``benchmarks/tanh_speed.py``: torch.tanh against SigmoidTanh in the CAI model."""
+    data = _load("tanh_speed.json")
+    if data is None:
+        return _missing("tanh_speed.json")
+    med, up, diff = data["median"], data["speedup_SigmoidTanh"], data["difference"]
+
+    def pair(key: str, spec: str, unit: str) -> str:
+        a, b = med[key]["torch.tanh"], med[key]["SigmoidTanh"]
+        return f"{a:{spec}} {unit} (torch.tanh) / {b:{spec}} {unit} (SigmoidTanh), {up[key]:.2f}x"
+
+    return [
+        f"**tanh in the CAI model** (`SigmoidTanh`: `2 sigmoid(2x) - 1`; medians of "
+        f"{len(data['rounds'])} interleaved rounds), {_run(data)}: model step (batch 500) "
+        f"{pair('model_step_ms', '.1f', 'ms')}; scoring (32 actions per state) "
+        f"{pair('scoring_states_per_s', ',.0f', 'states/s')}; the activation alone at "
+        f"[500, 256] {pair('forward_500x256_ms', '.2f', 'ms')}, in place at [4096, 256] "
+        f"{pair('in_place_4096x256_ms', '.2f', 'ms')}. Largest difference: "
+        f"{diff['activation_max_abs_float32']:.1e} in the activation (float32), "
+        f"{diff['scores_max_abs_after_200_steps']:.1e} in the scores after 200 identical "
+        "training steps.",
         "",
     ]
 
@@ -1769,6 +1813,7 @@ TOPICS = (
             model_update_other_hosts,
             variance_head,
             sampler_speed,
+            tanh_speed,
         ),
     ),
     (
@@ -1783,6 +1828,7 @@ TOPICS = (
             cai_episode_cost_m05,
             cai_episode_cost_first8,
             cai_episode_cost_score_bf16,
+            cai_episode_cost_sigmoid_tanh,
         ),
     ),
     (

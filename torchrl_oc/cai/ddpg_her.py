@@ -109,7 +109,6 @@ LEGACY_DEFAULTS = {
     "optimizers": "fused",
     "cai_rescore_latest_episodes": "0",  # the whole buffer after every training call
     "cai_full_rescore_every": "1",
-    "cai_diagnostics_episodes": "0",  # no held-out checks
 }
 # options that may differ between a run and its resumption
 RESUMABLE = {
