@@ -65,6 +65,7 @@ def test_target_update_timing(target_update, tmp_path):
     """Targets move after every DDPG update, or once after all updates of ``Agent.update``."""
     cfg = ddpg_her.parse_config(
         [*SMALL, "--variant", "her", "--target-update", target_update, "--logdir", str(tmp_path)]
+        + ["--normalizer-source", "collected"]  # the normalisers then stay put during updates
     )
     env = make_env(cfg.env)
     agent = ddpg_her.Agent(cfg, env)

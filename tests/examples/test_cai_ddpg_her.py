@@ -117,7 +117,7 @@ def test_resume_continues_exactly(preset, tmp_path):
     assert [r["episode"] for r in calls(split)] == [3, 7]
     assert calls(straight) == calls(split)
     config = json.loads((straight / "config.json").read_text())
-    assert config["optimizers"] == ("separate" if preset == "release" else "fused")
+    assert config["optimizers"] == "separate"  # the default follows the release
 
 
 def test_bad_input_is_refused_before_anything_is_written(tmp_path):
@@ -146,12 +146,14 @@ def test_several_workers(tmp_path):
 
 
 def test_a_non_finite_ddpg_loss_stops_the_run_at_its_last_checkpoint(tmp_path):
-    """With lr 1e30 the first Adam step overflows the critic: the next loss is not finite."""
+    """With lr 1e30 the first Adam step overflows the critic; the actor loss, computed after
+    that step (separate optimisers, critic first), is not finite."""
     logdir = tmp_path / "diverges"
     args = [*SMALL, "--variant", "per", "--checkpoint-every", "4", "--eval-every", "4"]
     proc = run(*args, "--episodes", "8", "--lr", "1e30", "--logdir", str(logdir), ok=False)
     message = " ".join(proc.stderr.split())
-    assert "stopped at episode 5" in message and "update 2 of 2" in message, message[-2000:]
+    assert "stopped at episode 5" in message and "update 1 of 2" in message, message[-2000:]
+    assert "actor loss is not finite" in message
     assert "last good checkpoint" in message and "(episode 4)" in message
     state = torch.load(logdir / "checkpoint" / "state.pt", weights_only=False)
     assert state["run"]["episodes"] == 4  # the last good checkpoint is left as it was

@@ -167,13 +167,13 @@ class Config:
     """target <- polyak * target + (1 - polyak) * online, at each --target-update"""
     target_update: Literal["update", "episode"] = "update"
     """when the targets move: after every DDPG update (the authors' release) or once per episode"""
-    init: Literal["torchrl", "xavier"] = "torchrl"
+    init: Literal["torchrl", "xavier"] = "xavier"
     """actor and critic weights: torchrl's default init, or xavier-uniform weights with zero
     biases (the authors' release)"""
-    optimizers: Literal["fused", "separate"] = "fused"
+    optimizers: Literal["fused", "separate"] = "separate"
     """one fused Adam over actor and critic (their losses summed), or an Adam each with the
     critic stepped first and the actor loss computed after that step (the authors' release)"""
-    normalizer_source: Literal["collected", "replay"] = "collected"
+    normalizer_source: Literal["collected", "replay"] = "replay"
     """what the observation / goal normalisers learn from: collected = every stored episode
     (observations, desired and achieved goals); replay = every DDPG batch (observation and its
     relabelled goal, so priority-weighted under CAI-P; the authors' release)"""
@@ -188,7 +188,7 @@ class Config:
     """Gaussian action noise, in units of the action bound"""
     her_ratio: float = 0.8
     """share of relabelled samples (replay_k = 4)"""
-    bonus_timing: Literal["next", "current"] = "next"
+    bonus_timing: Literal["next", "current"] = "current"
     """which state's CAI rewards transition t (bonus, all, intrinsic): next = C(s_{t+1}) (the
     paper), current = C(s_t) (the authors' release)"""
     cai_samples: int = 32
