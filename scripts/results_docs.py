@@ -617,9 +617,10 @@ def cai_episode_cost_sigmoid_tanh() -> list[str]:
     lines = cai_episode_cost(name)
     base = data["summary_projected_s_per_episode"].get("baseline")
     if base:
-        rev = data["rounds"][-1]["revisions"].get("baseline", "?")[:7]
+        revs = [r["revisions"]["baseline"] for r in data["rounds"] if "baseline" in r["revisions"]]
         lines[-2] += (
-            f" The baseline revision {rev} (torch.tanh) in the same run: HER "
+            f" The baseline revision {revs[0][:7] if revs else '?'} (torch.tanh, the first round "
+            f"only): HER "
             f"{base['her']['total']:.2f} s, CAI-all {base['all']['total']:.2f} s = "
             f"{base['all_over_her']:.2f}x."
         )
