@@ -60,6 +60,31 @@ def test_every_option_has_help_text_and_presets_name_results():
             assert (results / "FetchPickAndPlace" / path.stem).is_dir(), path.stem
 
 
+def test_every_preset_reproduces_its_runs_options():
+    """Each preset's config is the one its committed runs ran with (options a run predates:
+    the value such runs had, LEGACY_DEFAULTS), so that changing a default cannot change what a
+    preset reproduces."""
+    import dataclasses
+    import json
+    from pathlib import Path
+
+    results = Path(__file__).resolve().parents[2] / "benchmarks" / "results" / "cai_rl"
+    free = set(ddpg_her.RESUMABLE) | {"seed", "logdir", "preset", "threads"}
+    checked = 0
+    for path in sorted(ddpg_her.PRESETS.glob("*.json")):
+        cfg = dataclasses.asdict(ddpg_her.parse_config(["--preset", path.stem]))
+        for run in sorted((results / "FetchPickAndPlace" / path.stem).glob("seed*/config.json")):
+            saved = json.loads(run.read_text())
+            differ = {
+                k: (saved.get(k, ddpg_her.LEGACY_DEFAULTS.get(k)), str(v))
+                for k, v in cfg.items()
+                if k not in free and saved.get(k, ddpg_her.LEGACY_DEFAULTS.get(k, str(v))) != str(v)
+            }
+            assert not differ, (path.stem, run.parent.name, differ)
+            checked += 1
+    assert checked >= 10
+
+
 @pytest.mark.parametrize("target_update", ["update", "episode"])
 def test_target_update_timing(target_update, tmp_path):
     """Targets move after every DDPG update, or once after all updates of ``Agent.update``."""
