@@ -137,13 +137,19 @@ def test_training_and_scoring_precision(native_bf16, flags, train, score, tmp_pa
     assert agent.policy.scorer.autocast_dtype == score
 
 
-@pytest.mark.parametrize("variant, expected", [("all", 2), ("act", 2), ("intrinsic", 4)])
-def test_default_model_schedule_is_the_release_config_of_the_variant(variant, expected, tmp_path):
-    """Without --cai-multiplier, CAI-all and CAI-act take x2 (pickandplace_cai_all.gin and
-    pickandplace_cai_active.gin set none), intrinsic x4; an explicit multiplier wins."""
+@pytest.mark.parametrize("variant, release", [("all", 2), ("act", 2), ("intrinsic", 4)])
+def test_model_schedule_default_and_release(variant, release, tmp_path):
+    """Without --cai-multiplier every variant takes x0.25 (the schedule of the 8-seed evidence);
+    --cai-multiplier -1 takes the authors' released config of the variant: x2 for CAI-all and
+    CAI-act (pickandplace_cai_all.gin and pickandplace_cai_active.gin set none), x4 for
+    intrinsic; an explicit multiplier wins."""
     small = [a for a in SMALL if a not in ("--cai-multiplier", "0.1")]
     env = make_env("FetchPush")
-    for flags, multiplier in (([], expected), (["--cai-multiplier", "0.25"], 0.25)):
+    for flags, multiplier in (
+        ([], 0.25),
+        (["--cai-multiplier", "-1"], release),
+        (["--cai-multiplier", "0.5"], 0.5),
+    ):
         cfg = ddpg_her.parse_config(
             [*small, "--variant", variant, *flags, "--logdir", str(tmp_path)]
         )

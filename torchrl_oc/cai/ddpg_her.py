@@ -193,9 +193,12 @@ class Config:
     paper), current = C(s_t) (the authors' release)"""
     cai_samples: int = 32
     """K, candidate actions of the CAI estimator"""
-    cai_multiplier: float = -1.0
-    """model steps per new transition after the first call; -1: the authors' released config
-    of the variant (2, or 4 for intrinsic; RELEASE_MULTIPLIERS)"""
+    cai_multiplier: float = 0.25
+    """model steps per new transition after the first call. 0.25 (8x fewer steps than the
+    release, about an hour per 3,000-episode run on one core): CAI-all with it reaches IQM 0.91
+    over 8 seeds (benchmarks/results/cai_rl/FetchPickAndPlace/seeds.json,
+    all-cheap-m0.25-first8-release-options); -1: the authors' released config of the variant
+    (2, or 4 for intrinsic; RELEASE_MULTIPLIERS; --preset release), one seed at x2: 0.86"""
     cai_multiplier_initial: float = 8.0
     """model steps per transition at the first training call"""
     cai_train_every: int = 100
