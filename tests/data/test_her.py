@@ -159,3 +159,42 @@ def test_goal_reward_rejects_bad_threshold():
         GoalReachedReward(-0.1)
     with pytest.raises(TypeError, match="distance_threshold must be a number"):
         GoalReachedReward("0.05")
+
+
+def test_goal_pool_relabels_its_share_after_hers():
+    """her_ratio 0.5 and goal_pool_ratio 0.25 of a 200-batch: samples 0-99 get future goals,
+    100-149 pool goals (with their reward recomputed), 150-199 keep the stored goal."""
+    pool = torch.tensor([[7.0, 7.0, 0.0], [8.0, 8.0, 0.0]])
+    rb = HERReplayBuffer(
+        GoalReachedReward(0.05),
+        her_ratio=0.5,
+        goal_pool=pool,
+        goal_pool_ratio=0.25,
+        storage=LazyTensorStorage(100),
+        batch_size=200,
+        generator=torch.Generator().manual_seed(0),
+    )
+    rb.extend(_one_episode(10))
+    batch = rb.sample()
+    goal, reward = batch["desired_goal"], batch["next", "reward"]
+    is_pool = (goal[:, None] == pool).all(-1).any(-1)
+    assert is_pool[100:150].all() and not is_pool[:100].any() and not is_pool[150:].any()
+    assert (batch["next", "desired_goal"][100:150] == goal[100:150]).all()
+    assert (reward[100:150] == -1).all()  # the pool goals are far from every achieved goal
+    assert (goal[150:] == 100.0).all() and (reward[150:] == -1).all()
+    assert (goal[:100, 1] >= batch["achieved_goal"][:100, 1]).all()  # HER's future goals
+    # both pool goals are drawn, and the draw follows the buffer's generator
+    assert (goal[100:150, 0] == 7.0).any() and (goal[100:150, 0] == 8.0).any()
+
+
+def test_goal_pool_refuses_bad_settings():
+    with pytest.raises(ValueError, match=r"goal_pool_ratio must be in \[0, 1 - her_ratio\]"):
+        HERReplayBuffer(GoalReachedReward(0.05), her_ratio=0.8, goal_pool_ratio=0.5,
+                        goal_pool=torch.zeros(3, 3), storage=LazyTensorStorage(10))  # fmt: skip
+    with pytest.raises(ValueError, match="needs a non-empty goal_pool"):
+        HERReplayBuffer(GoalReachedReward(0.05), goal_pool_ratio=0.1, storage=LazyTensorStorage(10))
+    rb = HERReplayBuffer(GoalReachedReward(0.05), her_ratio=0.5, goal_pool=torch.zeros(3, 2),
+                         goal_pool_ratio=0.5, storage=LazyTensorStorage(100), batch_size=8)  # fmt: skip
+    rb.extend(_one_episode(10))
+    with pytest.raises(ValueError, match=r"goal_pool holds goals of shape \(2,\)"):
+        rb.sample()

@@ -88,7 +88,11 @@ def one_thread():
              "--learned-queries", "1"],
             id="attention-push-ood", marks=pytest.mark.slow,
         ),
-        pytest.param(["--policy", "flat"], id="flat"),
+        pytest.param(
+            ["--policy", "flat", "--flat-depth", "2", "--flat-q-num-cells", "48", "--her-ratio",
+             "0.4", "--flat-env-goal-ratio", "0.5"],
+            id="flat-with-env-goals",
+        ),
         pytest.param(
             ["--policy", "attention", "--aggregation", "concat"],
             id="concat-ablation", marks=pytest.mark.slow,
@@ -201,6 +205,8 @@ def test_bad_input_is_refused_before_anything_is_written(tmp_path):
         ["--slot-permanence", "3"],  # ground-truth slots are never occluded
         ["--slot-permanence", "-1"],
         ["--aggregation", "concat", "--policy", "flat"],
+        ["--policy", "flat", "--flat-env-goal-ratio", "0.5"],  # + --her-ratio 0.8 > 1
+        ["--policy", "flat", "--flat-depth", "0"],
         ["--aggregation", "concat", "--n-objects", "2", "--eval-n-objects", "3"],
     ):
         with pytest.raises(SystemExit):
@@ -506,3 +512,33 @@ def test_every_preset_runs(name, tmp_path):
     assert summary["env_steps"] >= 200 and summary["updates"] > 0
     command = (logdir / "command.txt").read_text()
     assert f"--preset {name}" in command
+
+
+def test_flat_baseline_takes_the_release_sac_networks_and_env_goals():
+    """--flat-q-num-cells / --flat-depth size the flat critic and policy (the SMORL release's SAC
+    baseline: 4 x 512 and 4 x 256), and --flat-env-goal-ratio relabels with env goals drawn once
+    (GOAL_POOL_SIZE) from the env's goal distribution, inside the object area."""
+    from torchrl_oc.smorl import GOAL_POOL_SIZE
+
+    cfg = parse_config(
+        ["--policy", "flat", "--n-objects", "2", "--pretrain-steps", "50", "--flat-depth", "4",
+         "--flat-num-cells", "32", "--flat-q-num-cells", "64", "--her-ratio", "0.4",
+         "--flat-env-goal-ratio", "0.5", "--workspace", "authors"]
+    )  # fmt: skip
+    pretrain = pretrain_data(cfg)
+    agent = SMORLAgent(cfg, pretrain)
+
+    def widths(module):
+        return [m.out_features for m in module.modules() if isinstance(m, torch.nn.Linear)]
+
+    assert widths(agent.actor) == [32, 32, 32, 32, 4]
+    assert widths(agent.loss.qvalue_network) == [64, 64, 64, 64, 1]
+    pool = agent.rb.goal_pool
+    assert pool.shape == (GOAL_POOL_SIZE, 4) and agent.rb.goal_pool_ratio == 0.5
+    low, high = pretrain["object_area"]
+    xy = pool.reshape(-1, 2, 2)
+    assert ((xy >= low) & (xy <= high)).all()
+    assert torch.linalg.vector_norm(xy[:, 0] - xy[:, 1], dim=-1).min() > 0.08
+    plain = SMORLAgent(parse_config(["--policy", "flat", "--n-objects", "2",
+                                     "--pretrain-steps", "50"]), pretrain)  # fmt: skip
+    assert plain.rb.goal_pool_ratio == 0.0

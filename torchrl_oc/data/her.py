@@ -22,6 +22,10 @@ subclasses it and fixes, in this one place, what breaks it for goal-conditioned 
 4. **Transforms after relabelling.** torchrl applies the buffer's transforms before relabelling,
    so a reward transform (e.g. :class:`~torchrl_oc.cai.bonus.CAIRewardBonus`) would see the old
    reward and then be overwritten. Here the transforms run on the relabelled batch.
+
+One addition: ``goal_pool`` / ``goal_pool_ratio`` relabel a further share of each batch with goals
+drawn from a pool of the env's goals (rlkit's ``fraction_goals_env_goals``, used by the SMORL
+release's SAC baseline beside HER's future goals).
 """
 
 from __future__ import annotations
@@ -59,6 +63,11 @@ class HERReplayBuffer(_TorchRLHERReplayBuffer):
             episode boundary in :meth:`extend` (fix 3). Defaults to ``True``.
         truncated_key (NestedKey): the truncation flag set with ``end_key`` at those batch ends.
             Defaults to ``("next", "truncated")``.
+        goal_pool (torch.Tensor, optional): goals ``[P, *goal_shape]`` (e.g. the env's, see
+            :meth:`~torchrl_oc.envs.multi_object_rearrange.MultiObjectRearrangeEnv.sample_goals`).
+        goal_pool_ratio (float): share of each batch, after HER's ``her_ratio``, whose goal is
+            drawn from ``goal_pool`` (with the buffer's generator) and whose reward ``reward_fn``
+            recomputes; ``her_ratio + goal_pool_ratio <= 1``. Defaults to 0.
         **kwargs: the other arguments of :class:`torchrl.data.HERReplayBuffer`.
 
     Examples:
@@ -96,11 +105,25 @@ class HERReplayBuffer(_TorchRLHERReplayBuffer):
         achieved_goal_key: NestedKey = ("next", "achieved_goal"),
         mark_batch_ends: bool = True,
         truncated_key: NestedKey = ("next", "truncated"),
+        goal_pool: torch.Tensor | None = None,
+        goal_pool_ratio: float = 0.0,
         **kwargs: Any,
     ) -> None:
         super().__init__(reward_fn, achieved_goal_key=achieved_goal_key, **kwargs)
         self.mark_batch_ends = mark_batch_ends
         self.truncated_key = truncated_key
+        goal_pool_ratio = float(goal_pool_ratio)
+        if not 0.0 <= goal_pool_ratio <= 1.0 - self.her_ratio + 1e-9:
+            raise ValueError(
+                f"goal_pool_ratio must be in [0, 1 - her_ratio] = [0, {1 - self.her_ratio:g}] "
+                f"(the shares of HER's and the pool's goals add up), got {goal_pool_ratio}."
+            )
+        if goal_pool_ratio > 0 and (goal_pool is None or len(goal_pool) == 0):
+            raise ValueError(
+                f"goal_pool_ratio={goal_pool_ratio} needs a non-empty goal_pool [P, *goal_shape]."
+            )
+        self.goal_pool = goal_pool
+        self.goal_pool_ratio = goal_pool_ratio
 
     # Fix 1: plain ints in the cache key (the cursor is a tensor after an extend).
     def _storage_cache_key(self, storage: Storage) -> tuple:
@@ -139,16 +162,38 @@ class HERReplayBuffer(_TorchRLHERReplayBuffer):
             data = data.reshape(-1)
         return super().extend(data, *args, **kwargs)
 
-    # Fix 4: the buffer's transforms run on the relabelled batch.
+    # Fix 4: the buffer's transforms run on the relabelled batch (HER's, then the pool's).
     def _sample(self, batch_size: int) -> tuple[Any, dict]:
         transform = self._transform
-        if transform is None or not len(transform):
-            return super()._sample(batch_size)
         self._transform = None
         try:
             data, info = super()._sample(batch_size)
         finally:
             self._transform = transform
-        with data.unlock_():
-            data = transform(data)
+        self._relabel_from_pool(data)
+        if transform is not None and len(transform):
+            with data.unlock_():
+                data = transform(data)
         return data, info
+
+    def _relabel_from_pool(self, data: TensorDictBase) -> None:
+        n = data.shape[0]
+        n_pool = int(n * self.goal_pool_ratio)
+        if n_pool == 0:
+            return
+        start = int(n * self.her_ratio)
+        part = data[start : start + n_pool]
+        pick = torch.randint(len(self.goal_pool), (part.shape[0],), generator=self._rng)
+        goal = part.get(self.goal_key)
+        goals = self.goal_pool[pick].to(device=goal.device, dtype=goal.dtype)
+        if goals.shape != goal.shape:
+            raise ValueError(
+                f"HERReplayBuffer: goal_pool holds goals of shape {tuple(goals.shape[1:])}, but "
+                f"the stored {self.goal_key!r} is {tuple(goal.shape[1:])}."
+            )
+        with data.unlock_():
+            part.set_(self.goal_key, goals)
+            next_goal_key = self._next_key(self.goal_key)
+            if part.get(next_goal_key, None) is not None:
+                part.set_(next_goal_key, goals)
+            part.set_(self.reward_key, self.reward_fn(part))

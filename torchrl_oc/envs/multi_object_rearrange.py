@@ -607,6 +607,33 @@ class MultiObjectRearrangeEnv(EnvBase):
                 return xy[hits[0]]
         return None
 
+    def sample_goals(self, n: int, seed: int) -> torch.Tensor:
+        """``n`` goal layouts ``[n, n_objects, 2]`` from the env's goal distribution, seeded.
+
+        Each layout is uniform over the object area with the pucks' centres at least
+        ``_MIN_SEPARATION`` apart, drawn as the env draws its goals but independent of the
+        current scene (the goals of resets also keep ``min_goal_distance`` from the starts). The
+        env's own random state is not touched. HER-style replay can relabel with them ("env
+        goals", as the SMORL release's SAC baseline does).
+
+        Examples:
+            >>> env = MultiObjectRearrangeEnv(n_objects=3)
+            >>> goals = env.sample_goals(4, seed=0)
+            >>> goals.shape, bool((goals == env.sample_goals(4, seed=0)).all())
+            (torch.Size([4, 3, 2]), True)
+            >>> env.close()
+        """
+        if not isinstance(n, int) or n < 1:
+            raise ValueError(f"sample_goals: n must be a positive int, got {n!r}.")
+        rng = np.random.default_rng(seed)
+        goals = []
+        for _ in range(n):
+            xy = self._sample_xy(rng)
+            if xy is None:
+                raise RuntimeError(self._no_layout_message())
+            goals.append(xy)
+        return torch.as_tensor(np.stack(goals), dtype=torch.float32, device=self.device)
+
     def _sample_hand(self, rng: np.random.Generator) -> np.ndarray | None:
         """The gripper's start xy: fixed, or uniform in its box (clear of push's fixed starts)."""
         if self.hand_start == "fixed":

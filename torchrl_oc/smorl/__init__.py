@@ -8,6 +8,7 @@ Also the pieces of a SMORL run that ``examples/smorl.py`` composes: its config
 from torchrl_oc.smorl.agent import NonFiniteLossError, SMORLAgent, init_networks
 from torchrl_oc.smorl.attempts import at_rim, attempt_stats, common_point, summarize
 from torchrl_oc.smorl.builders import (
+    GOAL_POOL_SIZE,
     make_collector,
     make_flat_env,
     pretrain_data,
@@ -35,6 +36,7 @@ from torchrl_oc.smorl.update_profiling import (
 
 __all__ = [
     "FUTURE",
+    "GOAL_POOL_SIZE",
     "IMAGINED",
     "ORIGINAL",
     "PROTOCOLS",

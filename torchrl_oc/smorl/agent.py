@@ -157,7 +157,8 @@ class SMORLAgent:
             goal_norm = RunningNormalizer(data["desired_goal"].shape[-1])
             obs_norm.update(data["observation"])  # fitted once, then fixed
             goal_norm.update(torch.cat([data["desired_goal"], data["next", "achieved_goal"]]))
-            mlp = dict(num_cells=cfg.flat_num_cells, depth=3)
+            mlp = dict(num_cells=cfg.flat_num_cells, depth=cfg.flat_depth)
+            q_mlp = dict(num_cells=cfg.flat_q_num_cells or cfg.flat_num_cells, depth=cfg.flat_depth)
             head = FlatGaussianHead(
                 GoalConditionedMLP(obs_norm, goal_norm, 2 * act_dim, **mlp), cfg.init_scale
             )
@@ -175,12 +176,14 @@ class SMORLAgent:
                 return_log_prob=True,
             )
             qvalue = ValueOperator(
-                GoalConditionedMLP(obs_norm, goal_norm, 1, action_dim=act_dim, **mlp),
+                GoalConditionedMLP(obs_norm, goal_norm, 1, action_dim=act_dim, **q_mlp),
                 in_keys=["observation", "desired_goal", "action"],
             )
             self.rb = HERReplayBuffer(
                 dense_goal_reward,
                 her_ratio=cfg.her_ratio,
+                goal_pool=pretrain.get("goal_pool"),
+                goal_pool_ratio=cfg.flat_env_goal_ratio,
                 storage=LazyTensorStorage(capacity),
                 batch_size=cfg.batch_size,
                 generator=rb_generator,

@@ -29,7 +29,12 @@ from torchrl_oc.smorl.config import (
 from torchrl_oc.smorl.env import make_smorl_env
 from torchrl_oc.smorl.matching_reward import MatchingReward
 
+#: env goals drawn once per run for the flat baseline's env-goal relabelling
+#: (``--flat-env-goal-ratio``)
+GOAL_POOL_SIZE = 20_000
+
 __all__ = [
+    "GOAL_POOL_SIZE",
     "make_collector",
     "make_flat_env",
     "pretrain_data",
@@ -99,8 +104,9 @@ def random_rollout(env, steps: int, seed: int):
 
 def pretrain_data(cfg: SMORLConfig) -> dict:
     """Random-action rollouts of ``--pretrain-steps``: the slots the goal space is fitted to
-    (attention), or the states the input normalisers are fitted to (flat); also the action
-    spec and the env's object area (where pucks start and goals lie).
+    (attention), or the states the input normalisers are fitted to (flat; with
+    ``--flat-env-goal-ratio``, also ``goal_pool``: :data:`GOAL_POOL_SIZE` env goals); also the
+    action spec and the env's object area (where pucks start and goals lie).
 
     Raises:
         ValueError: if a slot encoder finds no present slot in some frame (SMORL makes its
@@ -124,6 +130,8 @@ def pretrain_data(cfg: SMORLConfig) -> dict:
         env = make_flat_env(cfg, cfg.n_objects, cfg.flat_episode_steps, cfg.hand_start)
         td = random_rollout(env, cfg.pretrain_steps, seed)
         out = {"data": td}
+        if cfg.flat_env_goal_ratio > 0:  # env goals for relabelling, flattened as the env's
+            out["goal_pool"] = env.base_env.sample_goals(GOAL_POOL_SIZE, seed).flatten(1)
     out["action_spec"] = env.action_spec.clone()
     half = torch.as_tensor(env.base_env.object_range, dtype=torch.float32)
     center = torch.as_tensor(TABLE_CENTER, dtype=torch.float32)

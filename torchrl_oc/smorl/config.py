@@ -198,7 +198,16 @@ class SMORLConfig:
     q_depth: int = 3
     """critic MLP hidden layers"""
     flat_num_cells: int = 256
-    """MLP width of the flat networks (3 hidden layers)"""
+    """MLP width of the flat networks (the policy's; the critic's too unless --flat-q-num-cells)"""
+    flat_q_num_cells: int = 0
+    """MLP width of the flat critic; 0: --flat-num-cells (the SMORL release's SAC baseline: 512,
+    with 256 for the policy)"""
+    flat_depth: int = 3
+    """hidden layers of the flat networks (the SMORL release's SAC baseline: 4)"""
+    flat_env_goal_ratio: float = 0.0
+    """flat: share of replay samples, beside --her-ratio's future goals, relabelled with a goal
+    of the env's goal distribution (MultiObjectRearrangeEnv.sample_goals; the SMORL release's
+    SAC baseline: 0.5 env goals, 0.4 future, 0.1 kept); --her-ratio + this <= 1"""
     goal_density: Literal["pooled", "per_object", "uniform"] = "pooled"
     """where imagined goals (goal sampler and relabelling) take their positions from: pooled (one
     density over every present slot, the paper's wording), per_object (the positions of the
@@ -274,6 +283,16 @@ def check_config(cfg: SMORLConfig, parser) -> None:
         )
     if cfg.policy == "flat" and cfg.representation != "gt":
         parser.error("--policy flat reads the simulator state: use it with --representation gt")
+    if not 0 <= cfg.flat_env_goal_ratio <= 1 - cfg.her_ratio + 1e-9:
+        parser.error(
+            f"--flat-env-goal-ratio must be in [0, 1 - --her-ratio] = [0, {1 - cfg.her_ratio:g}]"
+            f" (the shares of env goals and future goals add up), got {cfg.flat_env_goal_ratio}"
+        )
+    if cfg.flat_depth < 1 or cfg.flat_q_num_cells < 0:
+        parser.error(
+            f"--flat-depth must be >= 1 and --flat-q-num-cells >= 0 (0: --flat-num-cells), got "
+            f"{cfg.flat_depth} and {cfg.flat_q_num_cells}"
+        )
     if cfg.representation == "slots" and not cfg.encoder:
         parser.error("--representation slots needs --encoder PATH (a pre-trained slot model)")
     if cfg.goal_density == "uniform" and cfg.representation != "gt":
