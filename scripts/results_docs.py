@@ -712,6 +712,31 @@ def tanh_speed() -> list[str]:
     ]
 
 
+def compute_bound() -> list[str]:
+    """``benchmarks/cai_compute_bound.py``: the CAI model step and scoring against mm's rate."""
+    data = _load("cai_compute_bound.json")
+    if data is None:
+        return _missing("cai_compute_bound.json")
+    train, score, peak = data["train"], data["score"], data["peak_gflop_per_s"]
+
+    def shares(phase: dict) -> str:
+        return ", ".join(f"{k} {v:.0%}" for k, v in phase["profiled_self_time_share"].items())
+
+    return [
+        f"**Where the CAI model's time goes** ({data['model']}; FLOPs counted by "
+        f"`FlopCounterMode`, rates over the plain wall time), {_run(data)}: a training step "
+        f"(batch {data['batch_size']}) takes {train['ms_per_step']:.1f} ms for "
+        f"{train['gflop_per_step']:.2f} GFLOP, {train['gflop_per_s']:.1f} GFLOP/s, "
+        f"{train['of_peak']:.0%} of plain `torch.mm` at [500, 256] x [256, 256] "
+        f"({peak['train_500x256x256']:.0f} GFLOP/s); op self time: {shares(train)}. Scoring "
+        f"({data['num_samples']} actions per state) runs {score['states_per_s']:,.0f} states/s at "
+        f"{score['mflop_per_state']:.1f} MFLOP per state, {score['gflop_per_s']:.1f} GFLOP/s, "
+        f"{score['of_peak']:.0%} of `torch.mm` on a scoring chunk "
+        f"({peak['score_chunk_x256x256']:.0f} GFLOP/s); op self time: {shares(score)}.",
+        "",
+    ]
+
+
 def model_update(name: str = "cai_model_update.json", note: str = "") -> list[str]:
     data = _load(name)
     if data is None:
@@ -1815,6 +1840,7 @@ TOPICS = (
             variance_head,
             sampler_speed,
             tanh_speed,
+            compute_bound,
         ),
     ),
     (
