@@ -248,6 +248,8 @@ def main(argv=None) -> dict:
     p.add_argument("--steps", type=int, default=2000)
     p.add_argument("--lr", type=float, default=4e-4)
     p.add_argument("--num-slots", type=int, default=10)
+    p.add_argument("--slot-dim", type=int, default=64,
+                   help="slot size: a slot small enough not to hold the whole scene")  # fmt: skip
     p.add_argument(
         "--slot-attention",
         choices=SlotAttention.STYLES,
@@ -276,7 +278,7 @@ def main(argv=None) -> dict:
     f_train, f_eval = make(train), make(held_out)
     # the committed DINOSAUR recipe (benchmarks/results/slots/dinosaur/command.txt), F = features
     cfg = SlotTrainConfig(
-        model="dinosaur", slot_init="gaussian", num_slots=args.num_slots, slot_dim=64,
+        model="dinosaur", slot_init="gaussian", num_slots=args.num_slots, slot_dim=args.slot_dim,
         patch_size=args.patch_size, vit_dim=f_train.shape[-1], vit_depth=1, vit_heads=1, decoder_hidden=args.decoder_hidden,
         decoder_layers=args.decoder_layers, batch_size=16, lr=args.lr, warmup_steps=200, total_steps=args.steps,
         fg_fraction=args.fg_fraction, seed=args.seed, precision="fp32",
