@@ -1763,8 +1763,12 @@ def claims() -> list[str]:
         (
             "Flat SAC+HER struggles at 3 objects",
             "matches SMORL at 2, struggles at 3, passive at 4",
-            _smorl_ratio("gt_flat_3obj_reachable_rimclamp_150k"),
-            _smorl_command("gt_flat_3obj_reachable_rimclamp_150k"),
+            _smorl_ratio("gt_flat_3obj_reachable_rimclamp_150k")
+            + "; with the authors' env and evaluation protocol (our flat networks) "
+            + _smorl_ratio("authors_flat"),
+            _smorl_command("gt_flat_3obj_reachable_rimclamp_150k")
+            + ", "
+            + _smorl_command("authors_flat"),
         ),
         (
             "SMORL from images, 2 objects",
